@@ -1,0 +1,31 @@
+# Quick start: `make run` then `make test`. Both create .venv on first use.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+OUT    ?= results/default
+ARGS   ?=
+
+.PHONY: run test install clean benchmark
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+
+$(STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/rfasim run --out $(OUT) $(ARGS)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest $(ARGS)
+
+benchmark: $(STAMP)
+	$(BIN)/python benchmarks/stages.py
+
+clean:
+	rm -rf $(VENV) results .pytest_cache

@@ -1,0 +1,146 @@
+"""Command-line interface: ``rfasim run``, ``rfasim config``, ``rfasim calibrate``."""
+
+from __future__ import annotations
+
+import os
+import sys
+from enum import Enum
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from rfasim.config import ConfigError, load_scenario, scenario_to_toml
+from rfasim.config.schema import Scenario
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="rfasim: cardiac RF ablation simulator.")
+console = Console(stderr=True)
+
+EXIT_BAD_INPUT = 2
+EXIT_SOLVER_FAILURE = 3
+
+
+class Resolution(str, Enum):
+    coarse = "coarse"
+    medium = "medium"
+    fine = "fine"
+
+
+def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
+    """One line on stderr, then exit."""
+    print(f"rfasim: error: {message}", file=sys.stderr)
+    raise typer.Exit(code)
+
+
+def overrides_from_flags(
+    force: float | None, angle: float | None, power: float | None, duration: float | None,
+    resolution: Resolution | None, tilt_direction: str | None = None,
+) -> dict[str, Any]:
+    """CLI flags (user units) as a nested override of the scenario."""
+    flags = {
+        ("placement", "contact_force_g"): force,
+        ("placement", "angle_deg"): angle,
+        ("placement", "tilt_direction"): tilt_direction,
+        ("protocol", "power_w"): power,
+        ("protocol", "rf_duration_s"): duration,
+        ("mesh", "resolution"): resolution.value if resolution else None,
+    }
+    nested: dict[str, dict[str, Any]] = {}
+    for (section, key), value in flags.items():
+        if value is not None:
+            nested.setdefault(section, {})[key] = value
+    return nested
+
+
+def resolve(scenario_file: Path | None, overrides: dict[str, Any]) -> Scenario:
+    try:
+        return load_scenario(scenario_file, overrides)
+    except ConfigError as error:
+        fail(str(error))
+
+
+ScenarioArg = typer.Argument(None, help="scenario TOML file (default: the built-in scenario)", show_default=False)
+ResolutionOpt = typer.Option(None, "--resolution", help="mesh preset")
+
+
+@app.command()
+def run(
+    scenario_file: Optional[Path] = ScenarioArg,
+    force: Optional[float] = typer.Option(None, "--force", help="contact force [g]"),
+    angle: Optional[float] = typer.Option(None, "--angle", help="tilt from the vertical [deg], 0–90"),
+    tilt_direction: Optional[str] = typer.Option(None, "--tilt-direction", help="downstream (+x) or upstream (−x)"),
+    power: Optional[float] = typer.Option(None, "--power", help="RF power [W]"),
+    duration: Optional[float] = typer.Option(None, "--duration", help="RF duration [s]"),
+    resolution: Optional[Resolution] = ResolutionOpt,
+    out: Path = typer.Option(Path("results/run"), "--out", help="output folder (replaced atomically)"),
+    threads: int = typer.Option(min(2, os.cpu_count() or 1), "--threads", help="NGSolve TaskManager threads"),
+) -> None:
+    """Simulate one ablation and write summary, config, time series, VTK and figures to OUT."""
+    from rfasim.report.writer import OutputError, check_writable
+
+    scenario = resolve(scenario_file, overrides_from_flags(force, angle, power, duration, resolution, tilt_direction))
+    try:
+        check_writable(out)
+    except OutputError as error:
+        fail(str(error))
+    console.print(
+        "[yellow]note:[/] contact mechanics and blood flow are not implemented yet: the catheter sits at "
+        f"indentation {scenario.placement.indentation_mm} mm (force {scenario.placement.contact_force_g} g is recorded only) "
+        "and the blood is still."
+    )
+    from rfasim.physics.electrothermal import SolverDivergence
+    from rfasim.pipeline import run_scenario
+    from rfasim.report.summary import human_summary
+    from rfasim.report.writer import write_run
+
+    with Progress(
+        TextColumn("[progress.description]{task.description}"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.0f} s simulated"),
+        TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False,
+    ) as progress:
+        task = progress.add_task("meshing + setup", total=scenario.protocol.rf_duration_s + scenario.protocol.relaxation_s)
+
+        def on_step(t: float, t_end: float) -> None:
+            progress.update(task, completed=t, total=t_end, description="electro-thermal")
+
+        try:
+            result = run_scenario(scenario, on_step, threads=threads)
+        except SolverDivergence as error:
+            fail(f"solver diverged, no lesion reported: {error}", EXIT_SOLVER_FAILURE)
+    data = write_run(result, out)
+    print(human_summary(data))
+    print(f"outputs in {out}")
+
+
+@app.command()
+def config(scenario_file: Optional[Path] = ScenarioArg) -> None:
+    """Print the full (default or resolved) scenario as TOML with units and sources."""
+    print(scenario_to_toml(resolve(scenario_file, {})), end="")
+
+
+@app.command()
+def calibrate(
+    scenario_file: Optional[Path] = ScenarioArg,
+    resolution: Optional[Resolution] = ResolutionOpt,
+    threads: int = typer.Option(min(2, os.cpu_count() or 1), "--threads"),
+) -> None:
+    """Find the Robin resistance R that gives R_sys = target at body temperature (calibration case)."""
+    import ngsolve as ng
+
+    from rfasim.geometry.meshing import generate_mesh
+    from rfasim.physics.calibration import calibrate_external_resistance
+    from rfasim.physics.electrothermal import ElectroThermal
+
+    scenario = resolve(scenario_file, overrides_from_flags(None, None, None, None, resolution))
+    ng.SetNumThreads(threads)
+    with ng.TaskManager():
+        mesh = generate_mesh(scenario)
+        solver = ElectroThermal(mesh, scenario)
+        sigma = solver.conductivity(solver.heat.new_field(scenario.thermal.body_temperature_c))
+        resistance, achieved = calibrate_external_resistance(mesh, scenario, sigma)
+    print(f"external_resistance_ohm_m2 = {resistance:.6g}  # R_sys = {achieved:.3f} Ω at {scenario.mesh.resolution} resolution")
+
+
+if __name__ == "__main__":
+    app()

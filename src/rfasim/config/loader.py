@@ -1,0 +1,95 @@
+"""TOML scenario files ⇄ :class:`~rfasim.config.schema.Scenario`."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import tomlkit
+from pydantic import BaseModel, ValidationError
+
+from rfasim.config.schema import Scenario
+
+
+class ConfigError(ValueError):
+    """A scenario that cannot be used; the message is one line meant for the user."""
+
+
+def _first_error_line(error: ValidationError) -> str:
+    first = error.errors()[0]
+    where = ".".join(str(part) for part in first["loc"]) or "scenario"
+    kind = first["type"]
+    if kind == "extra_forbidden":
+        return f"unknown key '{where}'"
+    message = first["msg"].removeprefix("Value error, ")
+    if "input" in first and kind != "value_error":
+        return f"{where}: {message} (got {first['input']!r})"
+    return f"{where}: {message}" if kind != "value_error" else message
+
+
+def _merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def build_scenario(data: dict[str, Any] | None = None, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Validate nested ``data`` (as read from TOML) with ``overrides`` applied on top."""
+    try:
+        return Scenario.model_validate(_merge(data or {}, overrides or {}))
+    except ValidationError as error:
+        raise ConfigError(_first_error_line(error)) from None
+
+
+def load_scenario(path: Path | None, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Read a TOML scenario (None: the defaults) and apply ``overrides``."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"scenario file not found: {path}") from None
+        except tomllib.TOMLDecodeError as error:
+            raise ConfigError(f"{path}: invalid TOML: {error}") from None
+    return build_scenario(data, overrides)
+
+
+def scenario_to_json(scenario: Scenario) -> str:
+    """The resolved scenario as JSON (written beside every run's results)."""
+    return json.dumps(scenario.model_dump(mode="json"), indent=2)
+
+
+def _table(model: BaseModel, inherited_source: str = "") -> tomlkit.items.Table:
+    table = tomlkit.table()
+    doc = (type(model).__doc__ or "").strip().splitlines()
+    if doc:
+        table.add(tomlkit.comment(doc[0]))
+    for name, field in type(model).model_fields.items():
+        value = getattr(model, name)
+        if isinstance(value, BaseModel):
+            continue
+        table.add(name, value)
+        extra = field.json_schema_extra or {}
+        unit = extra.get("unit", "1")
+        source = extra.get("source") or inherited_source
+        table[name].comment(f"[{unit}] {field.description} — source: {source}")
+    for name, field in type(model).model_fields.items():
+        value = getattr(model, name)
+        if isinstance(value, BaseModel):
+            table.add(name, _table(value, (field.json_schema_extra or {}).get("source", "")))
+    return table
+
+
+def scenario_to_toml(scenario: Scenario) -> str:
+    """The scenario as a commented TOML document: each value with its unit and source."""
+    document = tomlkit.document()
+    document.add(tomlkit.comment("rfasim scenario — units in brackets; sources as in shared/reference/model.md"))
+    for name in Scenario.model_fields:
+        document.add(name, _table(getattr(scenario, name)))
+    return tomlkit.dumps(document)

@@ -1,0 +1,292 @@
+"""Typed, validated scenario configuration.
+
+Every physical parameter is a field with its unit and its source in the field metadata
+(``unit``, ``source``); values are in user units (mm, °C, g, mL/min, …) and are converted to SI
+only through :meth:`Section.si` (→ :func:`rfasim.units.to_si`).
+
+Source tags follow ``shared/reference/model.md``: *paper* (seed paper), *lit* (published value,
+reference given), *3rd* (third-party code, unverified), *choose* (not published; our choice,
+justified in docs/model.md), *calibrated* (fitted as the paper says; how in docs/model.md).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from rfasim.units import to_si
+
+
+def quantity(default: Any, unit: str, source: str, description: str, **bounds: Any) -> Any:
+    """A config field carrying ``unit`` and ``source`` metadata (bounds are pydantic's ge/gt/le/lt)."""
+    return Field(default, description=description, json_schema_extra={"unit": unit, "source": source}, **bounds)
+
+
+def option(default: Any, description: str, source: str = "choose") -> Any:
+    """A dimensionless choice (model name, count, flag)."""
+    return Field(default, description=description, json_schema_extra={"unit": "1", "source": source})
+
+
+class Section(BaseModel):
+    """A config section: unknown keys and wrong types are errors; values are immutable."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False, validate_default=True)
+
+    def si(self, name: str) -> float:
+        """The field ``name`` converted to SI by its declared unit."""
+        field = type(self).model_fields[name]
+        return to_si(float(getattr(self, name)), field.json_schema_extra["unit"])
+
+
+# --------------------------------------------------------------------------- geometry
+class DomainConfig(Section):
+    """The layered cylinder: blood over tissue over a PMMA board (paper §2.1)."""
+
+    radius_mm: float = quantity(40.0, "mm", "paper §2.1", "radius of the cylindrical domain", gt=0)
+    blood_height_mm: float = quantity(40.0, "mm", "paper §2.1", "height of the blood layer", gt=0)
+    tissue_thickness_mm: float = quantity(20.0, "mm", "paper §2.1", "thickness of the tissue slab", gt=0)
+    board_thickness_mm: float = quantity(20.0, "mm", "paper §2.1", "thickness of the PMMA board", gt=0)
+
+
+class CatheterConfig(Section):
+    """7 Fr irrigated catheter with a hemispherical-tip electrode (paper §2.1)."""
+
+    diameter_mm: float = quantity(2.33, "mm", "paper §2.1 (7 Fr)", "catheter and electrode diameter", gt=0)
+    electrode_length_mm: float = quantity(
+        3.5, "mm", "lit (ThermoCool/TactiCath class, model.md §1)", "electrode length including the hemispherical tip", gt=0
+    )
+    channel_diameter_mm: float = quantity(0.8, "mm", "choose", "diameter of the central irrigation channel", gt=0)
+    channel_bottom_mm: float = quantity(1.2, "mm", "choose", "height of the channel's closed end above the tip", gt=0)
+    pore_count: int = option(6, "number of irrigation pores", source="paper §2.1")
+    pore_diameter_mm: float = quantity(0.4, "mm", "choose", "diameter of each irrigation pore", gt=0)
+    pore_height_mm: float = quantity(1.5, "mm", "choose", "height of the pore axes above the tip", gt=0)
+    thermistor_diameter_mm: float = quantity(0.5, "mm", "choose", "diameter of the spherical thermistor bead", gt=0)
+    thermistor_height_mm: float = quantity(0.6, "mm", "choose", "height of the thermistor centre above the tip", gt=0)
+
+    @model_validator(mode="after")
+    def _fits_inside_electrode(self) -> "CatheterConfig":
+        r = self.diameter_mm / 2
+        if self.pore_count < 1:
+            raise ValueError("catheter.pore_count must be at least 1")
+        if self.electrode_length_mm <= r:
+            raise ValueError("catheter.electrode_length_mm must exceed the tip radius")
+        if self.channel_diameter_mm >= self.diameter_mm:
+            raise ValueError("catheter.channel_diameter_mm must be smaller than diameter_mm")
+        pore_r = self.pore_diameter_mm / 2
+        if not (r < self.pore_height_mm - pore_r and self.pore_height_mm + pore_r < self.electrode_length_mm):
+            raise ValueError("catheter pores must lie on the cylindrical part of the electrode")
+        if self.channel_bottom_mm >= self.pore_height_mm - pore_r:
+            raise ValueError("catheter.channel_bottom_mm must lie below the pores")
+        bead_r = self.thermistor_diameter_mm / 2
+        if not (bead_r < self.thermistor_height_mm and self.thermistor_height_mm + bead_r < self.channel_bottom_mm):
+            raise ValueError("catheter thermistor must sit between the tip and the channel")
+        return self
+
+
+class PlacementConfig(Section):
+    """How the catheter meets the tissue."""
+
+    angle_deg: float = quantity(0.0, "deg", "paper §2.6", "tilt of the catheter axis from the vertical", ge=0, le=90)
+    tilt_direction: Literal["downstream", "upstream"] = option(
+        "downstream", "the shaft leans towards +x (downstream of the blood flow) or −x"
+    )
+    contact_force_g: float = quantity(10.0, "g", "paper §2.6", "contact force (used by contact mechanics)", ge=0)
+    indentation_mm: float = quantity(
+        0.7, "mm", "lit (Ijima et al. MBEC 2024: 0.7 ± 0.3 mm at 10 g)",
+        "prescribed depth of the electrode tip below the undeformed tissue surface", ge=0,
+    )
+
+    @property
+    def signed_angle_deg(self) -> float:
+        """Rotation angle about +y: positive tilts the shaft towards +x."""
+        return self.angle_deg if self.tilt_direction == "downstream" else -self.angle_deg
+
+
+# --------------------------------------------------------------------------- materials
+class ConstantMaterial(Section):
+    """A material with temperature-independent properties."""
+
+    density: float = quantity(1000.0, "kg/m^3", "", "mass density ρ", gt=0)
+    specific_heat: float = quantity(1000.0, "J/(kg*K)", "", "specific heat c", gt=0)
+    electrical_conductivity: float = quantity(1.0, "S/m", "", "electrical conductivity σ", gt=0)
+    thermal_conductivity: float = quantity(1.0, "W/(m*K)", "", "thermal conductivity k", gt=0)
+
+
+class BloodMaterial(Section):
+    """Blood (paper Table 1): σ_b(T) = σ0 (1 + α (T − T_b))."""
+
+    density: float = quantity(1020.0, "kg/m^3", "paper Table 1", "mass density ρ", gt=0)
+    specific_heat: float = quantity(3454.0, "J/(kg*K)", "paper Table 1", "specific heat c", gt=0)
+    thermal_conductivity: float = quantity(0.3, "W/(m*K)", "paper Table 1", "thermal conductivity k", gt=0)
+    conductivity_at_body_temperature: float = quantity(1.2, "S/m", "paper §2.4", "σ0 at T_b", gt=0)
+    conductivity_temperature_coefficient: float = quantity(0.011, "1/degC", "paper §2.4", "α of σ_b(T)")
+
+
+class TissueMaterial(Section):
+    """Porcine ventricle (paper §2.4): ρc(T) = a − b e^{βT}; k(T) = k0 + k1 e^{γT}; σ_t(T) = σ0 (1 + α (T − T_b))."""
+
+    heat_capacity_constant: float = quantity(3.643e6, "J/(m^3*K)", "paper §2.4", "a of ρc(T)", gt=0)
+    heat_capacity_exponential: float = quantity(0.003533e6, "J/(m^3*K)", "paper §2.4", "b of ρc(T)")
+    heat_capacity_rate: float = quantity(0.06263, "1/degC", "paper §2.4", "β of ρc(T)")
+    thermal_conductivity_constant: float = quantity(0.5655, "W/(m*K)", "paper §2.4", "k0 of k(T)", gt=0)
+    thermal_conductivity_exponential: float = quantity(5.034e-12, "W/(m*K)", "paper §2.4", "k1 of k(T)")
+    thermal_conductivity_rate: float = quantity(0.263, "1/degC", "paper §2.4", "γ of k(T)")
+    conductivity_at_body_temperature: float = quantity(0.54, "S/m", "paper §2.4", "σ0 at T_b", gt=0)
+    conductivity_temperature_coefficient: float = quantity(0.015, "1/degC", "paper §2.4", "α of σ_t(T)")
+    law_validity_limit_c: float = quantity(
+        100.0, "degC", "choose (fits valid up to vaporisation; ρc(T) turns negative above 110.8 °C)",
+        "temperature above which the T-dependent laws are evaluated at this cap", gt=37, le=110,
+    )
+
+
+def _constant(rho: float, c: float, sigma: float, k: float, source: str) -> Any:
+    def make() -> ConstantMaterial:
+        return ConstantMaterial(density=rho, specific_heat=c, electrical_conductivity=sigma, thermal_conductivity=k)
+
+    return Field(default_factory=make, description=f"constant properties ({source})", json_schema_extra={"source": source})
+
+
+class MaterialsConfig(Section):
+    """Table 1 of the paper plus the catheter shaft."""
+
+    blood: BloodMaterial = Field(default_factory=BloodMaterial)
+    tissue: TissueMaterial = Field(default_factory=TissueMaterial)
+    board: ConstantMaterial = _constant(1185.0, 1466.0, 1e-10, 0.209, "paper Table 1 (PMMA)")
+    electrode: ConstantMaterial = _constant(21500.0, 132.0, 4.6e6, 71.0, "paper Table 1 (Pt–Ir)")
+    thermistor: ConstantMaterial = _constant(32.0, 835.0, 1e-5, 0.038, "paper Table 1")
+    shaft: ConstantMaterial = _constant(
+        70.0, 1045.0, 1e-5, 0.026, "lit (polyurethane as in Berjano-group RFA models); choose"
+    )
+
+
+# --------------------------------------------------------------------------- physics
+class ElectricalConfig(Section):
+    """Quasi-static potential with a Robin condition −σ∇Φ·n = Φ/R on Γout (paper §2.3)."""
+
+    external_resistance_ohm_m2: float = quantity(
+        1.34963, "Ohm*m^2", "calibrated (rfasim calibrate --resolution medium: R_sys = 121 Ω at 30 W, 10 g, 0°)",
+        "R of the Robin condition: resistance per unit area of everything outside the domain", gt=0,
+    )
+    target_system_resistance_ohm: float = quantity(
+        121.0, "Ohm", "paper §2.3", "R_sys = V²/P at the start of ablation in the calibration case", gt=0
+    )
+
+
+class ThermalConfig(Section):
+    """Thermal boundary conditions (paper §2.3)."""
+
+    body_temperature_c: float = quantity(37.0, "degC", "paper §2.4", "T_b: initial temperature and outer boundaries")
+    saline_temperature_c: float = quantity(28.0, "degC", "paper §2.3 (ref. [4])", "temperature of the irrigation saline")
+
+
+class FlowConfig(Section):
+    """Blood and saline flow (used by the blood-flow stage; velocity is zero until it lands)."""
+
+    blood_velocity_m_s: float = quantity(0.5, "m/s", "paper §2.6", "inflow velocity along +x", ge=0)
+    dynamic_viscosity: float = quantity(2.1e-3, "Pa*s", "lit (Berjano-group models, model.md §3)", "blood viscosity μ", gt=0)
+    density: float = quantity(1020.0, "kg/m^3", "paper Table 1", "fluid density", gt=0)
+    irrigation_rf_ml_min: float = quantity(17.0, "mL/min", "paper §2.6", "saline flow while RF is on", ge=0)
+    irrigation_standby_ml_min: float = quantity(2.0, "mL/min", "paper §2.6", "saline flow early in relaxation", ge=0)
+    standby_duration_s: float = quantity(30.0, "s", "paper §2.6", "duration of standby irrigation after RF off", ge=0)
+
+
+class MechanicsConfig(Section):
+    """Orthotropic hyperelastic tissue Ψ = C(e^Q − 1) + κ(ln J)² (used by the contact-mechanics stage)."""
+
+    stiffness_kpa: float = quantity(10.3, "kPa", "paper §2.4 (identified on ref. [1])", "C", gt=0)
+    bulk_modulus_kpa: float = quantity(500.0, "kPa", "choose (κ ≫ C, model.md §4)", "κ", gt=0)
+    coefficient_set: Literal["usyk2000", "usyk2002", "costa2001"] = option(
+        "usyk2002", "b-coefficients of Q (model.md §4)", source="lit"
+    )
+
+
+class ProtocolConfig(Section):
+    """Ablation protocol: constant power, then relaxation (paper §2.6)."""
+
+    power_w: float = quantity(30.0, "W", "paper §2.6", "RF power", gt=0)
+    rf_duration_s: float = quantity(30.0, "s", "paper §2.6", "duration of RF delivery", gt=0)
+    relaxation_s: float = quantity(60.0, "s", "choose (paper: 'long'; see docs/model.md)", "thermal relaxation after RF off", ge=0)
+    time_step_rf_s: float = quantity(0.5, "s", "choose (time-step study in docs)", "time step while RF is on", gt=0)
+    time_step_relaxation_s: float = quantity(2.0, "s", "choose", "time step during relaxation", gt=0)
+
+
+class ArrheniusParameters(Section):
+    """Three-state model with a temperature-dependent forward activation energy (model.md §5)."""
+
+    a1_low: float = quantity(8.87e70, "1/ms", "3rd (public MFEM code; per-ms checked by plausibility)", "A₁ for T ≤ switch", gt=0)
+    e1_low: float = quantity(467.6, "kJ/mol", "3rd", "ΔE₁ for T ≤ switch", gt=0)
+    a1_high: float = quantity(3.56e19, "1/ms", "3rd", "A₁ above the switch", gt=0)
+    e1_high: float = quantity(144.7, "kJ/mol", "3rd", "ΔE₁ above the switch", gt=0)
+    switch_temperature_c: float = quantity(55.0, "degC", "3rd", "switch between the two A₁/ΔE₁ pairs")
+    a2: float = quantity(5.35e8, "1/ms", "3rd", "A₂ (vulnerable → alive)", gt=0)
+    e2: float = quantity(85.9, "kJ/mol", "3rd", "ΔE₂", gt=0)
+    a3: float = quantity(1.6e12, "1/ms", "3rd", "A₃ (vulnerable → dead)", gt=0)
+    e3: float = quantity(105.1, "kJ/mol", "3rd", "ΔE₃", gt=0)
+    gas_constant: float = quantity(8.314462618, "J/(mol*K)", "CODATA 2018", "R", gt=0)
+
+
+class ONeillParameters(Section):
+    """O'Neill et al. 2011 (Ann Biomed Eng 39:570), hepatocyte values (model.md §5)."""
+
+    kf_bar: float = quantity(3.33e-3, "1/s", "lit (O'Neill 2011)", "k̄_f", gt=0)
+    kb: float = quantity(7.77e-3, "1/s", "lit (O'Neill 2011)", "k_b", gt=0)
+    t_k: float = quantity(40.5, "degC", "lit (O'Neill 2011)", "T_k", gt=0)
+
+
+class CellDeathConfig(Section):
+    """Cell-death model and its integration."""
+
+    model: Literal["arrhenius_variable", "oneill"] = option(
+        "arrhenius_variable", "parameter family (default: the cardiac-labelled one; docs/model.md)"
+    )
+    arrhenius: ArrheniusParameters = Field(default_factory=ArrheniusParameters)
+    oneill: ONeillParameters = Field(default_factory=ONeillParameters)
+    max_substep_s: float = quantity(0.05, "s", "choose (matches solve_ivp to 1e-4, tests)", "largest ODE substep", gt=0)
+
+
+class LesionConfig(Section):
+    """Which tissue counts as lesion."""
+
+    criterion: Literal["dead", "not_alive"] = option(
+        "dead", "lesion where the dead fraction D (or 1 − A for not_alive) reaches the threshold"
+    )
+    threshold: float = quantity(0.5, "1", "choose (model.md §5)", "threshold on the chosen state", gt=0, lt=1)
+    isotherm_c: float = quantity(50.0, "degC", "lit (classic 50 °C isotherm)", "isotherm lesion for comparison")
+
+
+class MeshConfig(Section):
+    """Mesh resolution (presets in rfasim.geometry.meshing.RESOLUTIONS)."""
+
+    resolution: Literal["coarse", "medium", "fine"] = option("coarse", "mesh preset")
+    element_order: int = option(1, "polynomial order of the potential and temperature elements")
+    geometry_order: int = option(2, "order of the curved-element geometry approximation")
+
+    @model_validator(mode="after")
+    def _orders(self) -> "MeshConfig":
+        if not 1 <= self.element_order <= 3 or not 1 <= self.geometry_order <= 3:
+            raise ValueError("mesh.element_order and mesh.geometry_order must be 1, 2 or 3")
+        return self
+
+
+class Scenario(Section):
+    """A complete simulation scenario."""
+
+    domain: DomainConfig = Field(default_factory=DomainConfig)
+    catheter: CatheterConfig = Field(default_factory=CatheterConfig)
+    placement: PlacementConfig = Field(default_factory=PlacementConfig)
+    materials: MaterialsConfig = Field(default_factory=MaterialsConfig)
+    electrical: ElectricalConfig = Field(default_factory=ElectricalConfig)
+    thermal: ThermalConfig = Field(default_factory=ThermalConfig)
+    flow: FlowConfig = Field(default_factory=FlowConfig)
+    mechanics: MechanicsConfig = Field(default_factory=MechanicsConfig)
+    protocol: ProtocolConfig = Field(default_factory=ProtocolConfig)
+    cell_death: CellDeathConfig = Field(default_factory=CellDeathConfig)
+    lesion: LesionConfig = Field(default_factory=LesionConfig)
+    mesh: MeshConfig = Field(default_factory=MeshConfig)
+
+    @model_validator(mode="after")
+    def _indentation_fits(self) -> "Scenario":
+        if self.placement.indentation_mm >= self.domain.tissue_thickness_mm:
+            raise ValueError("placement.indentation_mm must be smaller than the tissue thickness")
+        return self

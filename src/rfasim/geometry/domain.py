@@ -1,0 +1,49 @@
+"""The layered cylinder (paper §2.1) and its assembly with the catheter into one glued shape.
+
+Frame: z = 0 is the undeformed tissue surface; blood above, tissue and board below.
+"""
+
+from __future__ import annotations
+
+import math
+
+from netgen.occ import Cylinder, Glue, Pnt, TopoDS_Shape, Z
+
+from rfasim.config.schema import DomainConfig, Scenario
+from rfasim.geometry import names
+from rfasim.geometry.catheter import CatheterParts, build_catheter
+
+
+def layers(domain: DomainConfig) -> tuple[TopoDS_Shape, TopoDS_Shape, TopoDS_Shape]:
+    """Blood, tissue and board cylinders."""
+    radius = domain.si("radius_mm")
+    blood_h, tissue_h, board_h = (domain.si(k) for k in ("blood_height_mm", "tissue_thickness_mm", "board_thickness_mm"))
+    blood = Cylinder(Pnt(0, 0, 0), Z, radius, blood_h)
+    tissue = Cylinder(Pnt(0, 0, -tissue_h), Z, radius, tissue_h)
+    board = Cylinder(Pnt(0, 0, -tissue_h - board_h), Z, radius, board_h)
+    return blood, tissue, board
+
+
+def assemble(scenario: Scenario) -> tuple[TopoDS_Shape, CatheterParts]:
+    """All subdomains glued into one conforming shape, each solid carrying its material name.
+
+    The parts are glued, never fused: a boolean union of electrode and shaft would merge their
+    faces under one name. Boundary names are assigned on the mesh (see meshing.name_boundaries).
+    """
+    blood, tissue, board = layers(scenario.domain)
+    d = scenario.domain
+    shaft_length = 2 * math.hypot(d.si("radius_mm"), d.si("blood_height_mm"))  # always leaves the domain
+    catheter = build_catheter(scenario.catheter, scenario.placement, shaft_length)
+    inside = blood + tissue
+    solids = {
+        names.BLOOD: blood - catheter.outer,
+        names.TISSUE: tissue - catheter.outer,
+        names.BOARD: board,
+        names.ELECTRODE: catheter.electrode,
+        names.IRRIGATION: catheter.irrigation,
+        names.THERMISTOR: catheter.thermistor,
+        names.SHAFT: catheter.shaft * inside,
+    }
+    for material, solid in solids.items():
+        solid.mat(material)
+    return Glue(list(solids.values())), catheter

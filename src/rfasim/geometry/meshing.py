@@ -1,0 +1,107 @@
+"""Meshing of the assembled shape: local refinement near the electrode, named boundaries.
+
+Boundary names are assigned from the mesh topology (which two subdomains a face separates, or
+where an outer face lies), so no name depends on how OpenCascade splits or merges faces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import ngsolve as ng
+import numpy as np
+from netgen.meshing import MeshingParameters
+from netgen.occ import OCCGeometry
+
+from rfasim.config.schema import Scenario
+from rfasim.geometry import names
+from rfasim.geometry.domain import assemble
+
+
+@dataclass(frozen=True)
+class Resolution:
+    """Mesh-size preset (lengths in mm)."""
+
+    electrode_h_mm: float  # on the electrode and irrigation surfaces
+    zone_h_mm: float  # inside the lesion zone around the tip
+    zone_radius_mm: float  # radius of the lesion zone (ball around the tip)
+    max_h_mm: float  # far field
+    grading: float  # netgen's growth limit of neighbouring elements
+
+
+RESOLUTIONS: dict[str, Resolution] = {
+    "coarse": Resolution(electrode_h_mm=0.5, zone_h_mm=1.0, zone_radius_mm=7.0, max_h_mm=10.0, grading=0.4),
+    "medium": Resolution(electrode_h_mm=0.3, zone_h_mm=0.6, zone_radius_mm=8.0, max_h_mm=8.0, grading=0.3),
+    "fine": Resolution(electrode_h_mm=0.2, zone_h_mm=0.4, zone_radius_mm=9.0, max_h_mm=6.0, grading=0.3),
+}
+
+
+def _meshing_parameters(resolution: Resolution, tip: tuple[float, float, float]) -> MeshingParameters:
+    mm = 1e-3
+    params = MeshingParameters(maxh=resolution.max_h_mm * mm, grading=resolution.grading)
+    step = resolution.zone_h_mm
+    radius = resolution.zone_radius_mm
+    ticks = np.arange(-radius, radius + step / 2, step)
+    for x in ticks:
+        for y in ticks:
+            for z in ticks:
+                if x * x + y * y + z * z <= radius * radius:
+                    params.RestrictH(tip[0] + x * mm, tip[1] + y * mm, tip[2] + z * mm, resolution.zone_h_mm * mm)
+    return params
+
+
+def name_boundaries(ngmesh, scenario: Scenario) -> None:
+    """Name every face descriptor by the subdomains it separates (outer faces by position)."""
+    material = {0: None} | {i: ngmesh.GetMaterial(i) for i in range(1, ngmesh.GetNDomains() + 1)}
+    d = scenario.domain
+    z_top = d.si("blood_height_mm")
+    z_bottom = -d.si("tissue_thickness_mm") - d.si("board_thickness_mm")
+    tol = 1e-6 * (z_top - z_bottom)
+    points = ngmesh.Coordinates()
+    surface = ngmesh.Elements2D().NumPy()
+    face_index = surface["index"]
+    nodes = surface["nodes"][:, :3].astype(np.int64) - 1
+    for number, descriptor in enumerate(ngmesh.FaceDescriptors(), start=1):
+        inner, outer = material[descriptor.domin], material[descriptor.domout]
+        if inner is not None and outer is not None:
+            name = names.INTERFACES.get(frozenset({inner, outer}))
+            if name is None:
+                raise RuntimeError(f"unexpected interface between {inner} and {outer}")
+        else:
+            solid = inner or outer
+            z = points[nodes[face_index == number].ravel(), 2]
+            if solid == names.BLOOD:
+                name = names.BLOOD_TOP if z.min() > z_top - tol else names.BLOOD_LATERAL
+            elif solid == names.BOARD:
+                name = names.BOARD_BOTTOM if z.max() < z_bottom + tol else names.BOARD_LATERAL
+            elif solid == names.TISSUE:
+                name = names.TISSUE_LATERAL
+            elif solid == names.SHAFT:
+                name = names.SHAFT_EXIT
+            else:
+                raise RuntimeError(f"subdomain {solid} unexpectedly touches the outer boundary")
+        ngmesh.SetBCName(number - 1, name)
+
+
+def generate_mesh(scenario: Scenario) -> ng.Mesh:
+    """Mesh of the whole domain for the scenario's placement and resolution, curved to
+    ``mesh.geometry_order``, with named subdomains and boundaries."""
+    resolution = RESOLUTIONS[scenario.mesh.resolution]
+    shape, catheter = assemble(scenario)
+    mm = 1e-3
+    for solid in shape.solids:
+        if solid.name in (names.ELECTRODE, names.IRRIGATION, names.THERMISTOR):
+            solid.maxh = resolution.electrode_h_mm * mm
+            for face in solid.faces:
+                face.maxh = resolution.electrode_h_mm * mm
+    ngmesh = OCCGeometry(shape).GenerateMesh(_meshing_parameters(resolution, catheter.tip_centre))
+    name_boundaries(ngmesh, scenario)
+    mesh = ng.Mesh(ngmesh)
+    mesh.Curve(scenario.mesh.geometry_order)
+    return mesh
+
+
+def mesh_statistics(mesh: ng.Mesh) -> dict[str, int]:
+    """Element and vertex counts (for logs and benchmarks)."""
+    return {"elements": mesh.ne, "vertices": mesh.nv}
+

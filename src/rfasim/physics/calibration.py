@@ -1,0 +1,45 @@
+"""Calibration of the external resistance R (paper §2.4).
+
+R_sys is the system resistance seen by the generator at the start of ablation (uniform body
+temperature): R_sys = V/I = V²/P with V the electrode potential and I the electrode current.
+For frozen σ it does not depend on P. R_sys grows monotonically with R, so R is found by a
+bracketing root search on log R until R_sys equals the target (121 Ω in the calibration case).
+"""
+
+from __future__ import annotations
+
+import math
+
+import ngsolve as ng
+from scipy.optimize import brentq
+
+from rfasim.config.schema import Scenario
+from rfasim.geometry import names
+from rfasim.physics.electrical import PotentialSolver
+
+
+def system_resistance(mesh: ng.Mesh, scenario: Scenario, sigma: ng.CoefficientFunction, external_resistance: float) -> float:
+    """R_sys [Ω] for the Robin resistance ``external_resistance`` [Ω·m²]."""
+    solver = PotentialSolver(
+        mesh, scenario.mesh.element_order, driven=names.ELECTRODE_TOP, ground=names.BOARD_BOTTOM,
+        robin="|".join(names.ROBIN_BOUNDARIES), external_resistance=external_resistance,
+    )
+    return solver.solve_at_power(sigma, scenario.protocol.power_w).impedance
+
+
+def calibrate_external_resistance(
+    mesh: ng.Mesh, scenario: Scenario, sigma: ng.CoefficientFunction, bracket: tuple[float, float] = (1e-4, 1e2),
+    rtol: float = 1e-6,
+) -> tuple[float, float]:
+    """R [Ω·m²] such that R_sys equals ``electrical.target_system_resistance_ohm``; returns (R, R_sys)."""
+    target = scenario.electrical.target_system_resistance_ohm
+
+    def mismatch(log_r: float) -> float:
+        return system_resistance(mesh, scenario, sigma, math.exp(log_r)) - target
+
+    low, high = (math.log(b) for b in bracket)
+    if mismatch(low) > 0 or mismatch(high) < 0:
+        raise ValueError(f"R_sys = {target} Ω is not reachable with R in {bracket} Ω·m²")
+    log_r = brentq(mismatch, low, high, rtol=rtol)
+    resistance = math.exp(log_r)
+    return resistance, system_resistance(mesh, scenario, sigma, resistance)

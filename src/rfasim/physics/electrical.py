@@ -1,0 +1,123 @@
+"""Quasi-static electrical potential under the constant-power constraint (paper eq. (1), §2.3).
+
+    div(σ(T) ∇Φ) = 0                      in Ω
+    Φ = V on the electrode top,  Φ = 0 on the board bottom,
+    −σ∇Φ·n = Φ/R                          on Γout (top and side of the blood, side of the tissue),
+    σ∇Φ·n = 0                             elsewhere (board sides, shaft exit),
+    ∫Ω σ|∇Φ|² dx + R ∫Γout (σ∇Φ·n)² ds = P.
+
+With σ frozen the problem is linear in V, so Φ = V·Φ₁ with Φ₁ the solution for V = 1 and
+V = sqrt(P / P₁), P₁ = ∫σ|∇Φ₁|² + ∫Γout Φ₁²/R (the Robin condition turns the boundary term into
+Φ²/R). The current I is read from the discrete residual at the driven dofs, so V·I is an
+independent check of the power balance; the system resistance is R_sys = V/I = V²/P.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import ngsolve as ng
+import numpy as np
+
+from rfasim.physics.fem import curved_quadrature_bonus
+
+
+@dataclass
+class PotentialState:
+    """Potential scaled to the set power, with the circuit quantities (SI)."""
+
+    potential: ng.GridFunction
+    voltage: float
+    current: float
+    power_volume: float  # ∫ σ|∇Φ|²
+    power_external: float  # R ∫Γout (σ∇Φ·n)² = ∫Γout Φ²/R
+    target_power: float
+
+    @property
+    def impedance(self) -> float:
+        return self.voltage / self.current
+
+    @property
+    def power_error(self) -> float:
+        """Relative deviation from P of the delivered power, measured two ways: the integrals
+        ∫σ|∇Φ|² + ∫Γout Φ²/R (high-order quadrature) and V·I with I from the discrete flux."""
+        integrated = self.power_volume + self.power_external
+        return max(abs(integrated - self.target_power), abs(self.voltage * self.current - self.target_power)) / self.target_power
+
+
+class PotentialSolver:
+    """Discretisation of div(σ∇Φ) = f with Dirichlet, Robin and natural boundaries."""
+
+    def __init__(self, mesh: ng.Mesh, order: int, driven: str, ground: str, robin: str, external_resistance: float):
+        self.mesh = mesh
+        self.space = ng.H1(mesh, order=order, dirichlet=f"{driven}|{ground}")
+        self.driven = mesh.Boundaries(driven)
+        self.ground = mesh.Boundaries(ground)
+        self.robin = mesh.Boundaries(robin)
+        self.external_resistance = external_resistance
+        self._driven_name = driven
+        # exact for the polynomial part of σ|∇Φ|² on curved elements up to the usual mapping error
+        self._quadrature_order = 2 * order + 2
+        self._driven_dofs = np.flatnonzero(np.array(self.space.GetDofs(self.driven), dtype=bool))
+
+    def _forms(self, sigma: ng.CoefficientFunction) -> ng.BilinearForm:
+        u, v = self.space.TnT()
+        form = ng.BilinearForm(self.space, symmetric=True)
+        bonus = curved_quadrature_bonus(self.mesh)
+        form += sigma * ng.grad(u) * ng.grad(v) * ng.dx(bonus_intorder=bonus)
+        form += 1 / self.external_resistance * u * v * ng.ds(definedon=self.robin, bonus_intorder=bonus)
+        return form.Assemble()
+
+    def solve(
+        self,
+        sigma: ng.CoefficientFunction,
+        dirichlet: ng.CoefficientFunction,
+        source: ng.CoefficientFunction | None = None,
+        robin_data: ng.CoefficientFunction | None = None,
+    ) -> tuple[ng.GridFunction, ng.BaseMatrix]:
+        """Solve ∫σ∇Φ·∇v + ∫Γout Φv/R = ∫f v − ∫Γout g v with Φ = ``dirichlet`` on the Dirichlet boundaries."""
+        form = self._forms(sigma)
+        solution = ng.GridFunction(self.space)
+        solution.Set(dirichlet, ng.BND)
+        rhs = solution.vec.CreateVector()
+        rhs[:] = 0
+        if source is not None or robin_data is not None:
+            v = self.space.TestFunction()
+            linear = ng.LinearForm(self.space)
+            if source is not None:
+                linear += source * v * ng.dx
+            if robin_data is not None:
+                linear += -robin_data * v * ng.ds(definedon=self.robin)
+            rhs.data = linear.Assemble().vec
+        rhs.data -= form.mat * solution.vec
+        solution.vec.data += form.mat.Inverse(self.space.FreeDofs(), inverse="sparsecholesky") * rhs
+        return solution, form.mat
+
+    def solve_at_power(self, sigma: ng.CoefficientFunction, power: float) -> PotentialState:
+        """Φ with V chosen so that the discrete energy Φᵀ A Φ (= ∫σ|∇Φ|² + ∫Γout Φ²/R) equals ``power``."""
+        dirichlet = self.mesh.BoundaryCF({self._driven_name: 1.0}, default=0.0)
+        unit, matrix = self.solve(sigma, dirichlet)
+        flux = unit.vec.CreateVector()
+        flux.data = matrix * unit.vec
+        energy = ng.InnerProduct(unit.vec, flux)
+        if not np.isfinite(energy) or energy <= 0:
+            raise FloatingPointError("potential solve produced a non-finite or non-positive power")
+        scale = float(np.sqrt(power / energy))
+        current = float(np.sum(flux.FV().NumPy()[self._driven_dofs])) * scale
+        unit.vec.data *= scale
+        order = self._quadrature_order
+        return PotentialState(
+            potential=unit,
+            voltage=scale,
+            current=current,
+            power_volume=ng.Integrate(sigma * ng.grad(unit) ** 2, self.mesh, order=order),
+            power_external=ng.Integrate(
+                unit**2 / self.external_resistance, self.mesh, ng.BND, definedon=self.robin, order=order
+            ),
+            target_power=power,
+        )
+
+
+def joule_heating(sigma: ng.CoefficientFunction, potential: ng.GridFunction) -> ng.CoefficientFunction:
+    """Heat source q = σ|∇Φ|² [W/m³]."""
+    return sigma * ng.grad(potential) ** 2

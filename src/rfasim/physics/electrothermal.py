@@ -1,0 +1,229 @@
+"""The coupled electro-thermal transient with cell death inside the time loop.
+
+Each step (semi-implicit, coefficients at Tⁿ): solve the potential with σ(Tⁿ) at the phase's
+power, take q = σ|∇Φ|², advance the bioheat equation to Tⁿ⁺¹, then advance the three-state
+cell-death ODE at every tissue vertex with T varying linearly from Tⁿ to Tⁿ⁺¹.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import ngsolve as ng
+import numpy as np
+
+from rfasim.config.schema import CellDeathConfig, Scenario
+from rfasim.geometry import names
+from rfasim.geometry.tissue import TissueTopology
+from rfasim.materials import laws_by_subdomain
+from rfasim.physics.bioheat import HeatSolver
+from rfasim.physics.celldeath import ArrheniusThreeState, CellDeathModel, ONeillThreeState, advance, substeps_for
+from rfasim.physics.electrical import PotentialSolver, joule_heating
+
+
+class SolverDivergence(RuntimeError):
+    """A field became non-finite or a solver failed; nothing downstream may use the state."""
+
+
+def cell_death_model(config: CellDeathConfig, body_temperature_c: float) -> CellDeathModel:
+    """The configured three-state model with its parameters in SI."""
+    if config.model == "arrhenius_variable":
+        p = config.arrhenius
+        return ArrheniusThreeState(
+            a1_low=p.si("a1_low"), e1_low=p.si("e1_low"), a1_high=p.si("a1_high"), e1_high=p.si("e1_high"),
+            switch_temperature_c=p.switch_temperature_c, a2=p.si("a2"), e2=p.si("e2"), a3=p.si("a3"), e3=p.si("e3"),
+            gas_constant=p.gas_constant,
+        )
+    p = config.oneill
+    return ONeillThreeState(kf_bar=p.si("kf_bar"), kb=p.si("kb"), t_k=p.t_k, body_temperature_c=body_temperature_c)
+
+
+@dataclass(frozen=True)
+class Step:
+    """One time step of the protocol."""
+
+    t_end: float
+    dt: float
+    power: float
+
+
+def protocol_steps(scenario: Scenario) -> list[Step]:
+    """RF phase then relaxation, each cut into equal steps no longer than its configured step."""
+    p = scenario.protocol
+    steps: list[Step] = []
+    t = 0.0
+    for duration, max_dt, power in (
+        (p.rf_duration_s, p.time_step_rf_s, p.power_w),
+        (p.relaxation_s, p.time_step_relaxation_s, 0.0),
+    ):
+        if duration <= 0:
+            continue
+        count = max(1, math.ceil(duration / max_dt - 1e-9))
+        for _ in range(count):
+            t += duration / count
+            steps.append(Step(t_end=t, dt=duration / count, power=power))
+    return steps
+
+
+@dataclass
+class Snapshot:
+    """Fields at one instant (for VTK and figures)."""
+
+    time: float
+    temperature: ng.GridFunction
+    potential: ng.GridFunction | None
+    state: np.ndarray  # (n_tissue_vertices, 3) cell-death states
+
+
+@dataclass
+class ElectroThermalResult:
+    timeseries: list[dict[str, float]]
+    rf_off: Snapshot
+    final: Snapshot
+    peak_tissue_temperature: np.ndarray  # max over time at each tissue vertex [°C]
+    max_power_error: float
+    initial_impedance: float
+    first_exceedance_s: dict[str, float | None] = field(default_factory=dict)
+
+
+SAFETY_LIMITS = {  # model.md §8 (lit: Petras et al. 2021/2022)
+    "tissue_above_90c": (names.TISSUE, 90.0),
+    "tissue_above_100c": (names.TISSUE, 100.0),
+    "blood_above_80c": (names.BLOOD, 80.0),
+}
+
+
+class ElectroThermal:
+    """Assembles the coupled problem on a mesh of the (deformed) configuration."""
+
+    def __init__(self, mesh: ng.Mesh, scenario: Scenario, velocity: ng.CoefficientFunction | None = None):
+        self.mesh = mesh
+        self.scenario = scenario
+        order = scenario.mesh.element_order
+        laws = laws_by_subdomain(scenario)
+        self._laws = laws
+
+        def piecewise(prop: str) -> Callable[[ng.CoefficientFunction], ng.CoefficientFunction]:
+            return lambda temperature: mesh.MaterialCF(
+                {name: getattr(law, prop)(temperature) for name, law in laws.items()}
+            )
+
+        self.conductivity = piecewise("electrical_conductivity")
+        self.potential = PotentialSolver(
+            mesh, order, driven=names.ELECTRODE_TOP, ground=names.BOARD_BOTTOM,
+            robin="|".join(names.ROBIN_BOUNDARIES), external_resistance=scenario.electrical.si("external_resistance_ohm_m2"),
+        )
+        dirichlet = "|".join((*names.BODY_TEMPERATURE_BOUNDARIES, names.IRRIGATION_INLET))
+        self.heat = HeatSolver(
+            mesh, order, dirichlet, piecewise("heat_capacity"), piecewise("thermal_conductivity"), velocity
+        )
+        thermal = scenario.thermal
+        self.boundary_temperature = mesh.BoundaryCF(
+            {names.IRRIGATION_INLET: thermal.saline_temperature_c}, default=thermal.body_temperature_c
+        )
+        self.tissue = TissueTopology.from_mesh(mesh)
+        self._region_vertices = {
+            region: _vertices_of(mesh, region) for region in (names.TISSUE, names.BLOOD)
+        }
+        self._thermistor_volume = ng.Integrate(1, mesh, definedon=mesh.Materials(names.THERMISTOR))
+
+    def vertex_values(self, gf: ng.GridFunction, region: str) -> np.ndarray:
+        """Values at the vertices of ``region`` (H1 vertex dofs come first, in vertex order)."""
+        return gf.vec.FV().NumPy()[: self.mesh.nv][self._region_vertices[region]]
+
+    def initial_impedance(self) -> float:
+        """R_sys = V²/P at uniform body temperature (independent of P)."""
+        temperature = self.heat.new_field(self.scenario.thermal.body_temperature_c)
+        return self.potential.solve_at_power(self.conductivity(temperature), self.scenario.protocol.power_w).impedance
+
+    def run(self, on_step: Callable[[float, float], None] | None = None) -> ElectroThermalResult:
+        scenario = self.scenario
+        model = cell_death_model(scenario.cell_death, scenario.thermal.body_temperature_c)
+        steps = protocol_steps(scenario)
+        temperature = self.heat.new_field(scenario.thermal.body_temperature_c)
+        tissue_vertices = self.tissue.vertices
+        state = model.initial_state(len(tissue_vertices))
+        peak = temperature.vec.FV().NumPy()[tissue_vertices].copy()
+        timeseries: list[dict[str, float]] = []
+        exceedance: dict[str, float | None] = {key: None for key in SAFETY_LIMITS}
+        max_power_error = 0.0
+        initial_impedance = math.nan
+        rf_off: Snapshot | None = None
+        potential_field = None
+        t = 0.0
+        for step in steps:
+            if step.power > 0:
+                sigma = self.conductivity(temperature)
+                solution = self.potential.solve_at_power(sigma, step.power)
+                potential_field = solution.potential
+                source = joule_heating(sigma, potential_field)
+                max_power_error = max(max_power_error, solution.power_error)
+                if math.isnan(initial_impedance):
+                    initial_impedance = solution.impedance
+                circuit = (solution.voltage, solution.current, solution.impedance)
+            else:
+                source = 0.0
+                circuit = (0.0, 0.0, math.nan)
+            try:
+                following = self.heat.step(temperature, step.dt, source, self.boundary_temperature)
+            except FloatingPointError as error:
+                raise SolverDivergence(f"t = {step.t_end:.2f} s: {error}") from None
+            start = temperature.vec.FV().NumPy()[tissue_vertices]
+            end = following.vec.FV().NumPy()[tissue_vertices]
+            state = advance(model, state, start, end, step.dt, substeps_for(step.dt, scenario.cell_death.max_substep_s))
+            if not np.all(np.isfinite(state)):
+                raise SolverDivergence(f"t = {step.t_end:.2f} s: cell-death state became non-finite")
+            np.maximum(peak, end, out=peak)
+            temperature = following
+            t = step.t_end
+            row = self._record(t, step.power, circuit, temperature)
+            timeseries.append(row)
+            for key, (region, limit) in SAFETY_LIMITS.items():
+                column = "max_tissue_temperature_c" if region == names.TISSUE else "max_blood_temperature_c"
+                if exceedance[key] is None and row[column] > limit:
+                    exceedance[key] = t
+            if step.power > 0 and (rf_off is None or rf_off.time < t) and t >= scenario.protocol.rf_duration_s - 1e-9:
+                rf_off = Snapshot(t, _copy(temperature), _copy(potential_field), state.copy())
+            if on_step is not None:
+                on_step(t, steps[-1].t_end)
+        final = Snapshot(t, temperature, None, state)
+        return ElectroThermalResult(
+            timeseries=timeseries,
+            rf_off=rf_off or final,
+            final=final,
+            peak_tissue_temperature=peak,
+            max_power_error=max_power_error,
+            initial_impedance=initial_impedance,
+            first_exceedance_s=exceedance,
+        )
+
+    def _record(self, t: float, power: float, circuit: tuple[float, float, float], temperature) -> dict[str, float]:
+        voltage, current, impedance = circuit
+        thermistor = ng.Integrate(temperature, self.mesh, definedon=self.mesh.Materials(names.THERMISTOR))
+        return {
+            "time_s": t,
+            "power_w": voltage * current,
+            "voltage_v": voltage,
+            "current_a": current,
+            "impedance_ohm": impedance,
+            "thermistor_c": thermistor / self._thermistor_volume,
+            "max_tissue_temperature_c": float(self.vertex_values(temperature, names.TISSUE).max()),
+            "max_blood_temperature_c": float(self.vertex_values(temperature, names.BLOOD).max()),
+        }
+
+
+def _vertices_of(mesh: ng.Mesh, region: str) -> np.ndarray:
+    ngmesh = mesh.ngmesh
+    indices = [i for i in range(1, ngmesh.GetNDomains() + 1) if ngmesh.GetMaterial(i) == region]
+    volume = ngmesh.Elements3D().NumPy()
+    return np.unique(volume["nodes"][np.isin(volume["index"], indices), :4].astype(np.int64) - 1)
+
+
+def _copy(gf: ng.GridFunction | None) -> ng.GridFunction | None:
+    if gf is None:
+        return None
+    duplicate = ng.GridFunction(gf.space, gf.name)
+    duplicate.vec.data = gf.vec
+    return duplicate

@@ -1,0 +1,1 @@
+"""Everything a run leaves behind: summary, resolved config, time series, VTK, figures."""

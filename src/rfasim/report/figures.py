@@ -1,0 +1,94 @@
+"""PNG figures: temperature with the lesion contour (paper Fig. 3), |E| (Fig. 1), time series."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import ngsolve as ng  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.colors import LogNorm  # noqa: E402
+
+from rfasim.geometry import names  # noqa: E402
+
+CATHETER_PARTS = (names.ELECTRODE, names.IRRIGATION, names.THERMISTOR, names.SHAFT)
+
+
+def sample_plane(mesh: ng.Mesh, fields: dict[str, ng.CoefficientFunction], half_width_mm=10.0, below_mm=10.0,
+                 above_mm=6.0, step_mm=0.05) -> dict[str, np.ndarray]:
+    """Fields on the xz-plane through the catheter axis (y = 0); also the subdomain index."""
+    x = np.arange(-half_width_mm, half_width_mm + step_mm / 2, step_mm)
+    z = np.arange(-below_mm, above_mm + step_mm / 2, step_mm)
+    xx, zz = np.meshgrid(x, z)
+    points = mesh(xx.ravel() * 1e-3, np.zeros(xx.size), zz.ravel() * 1e-3)
+    region_index = {name: float(i) for i, name in enumerate(names.SUBDOMAINS)}
+    sampled = {"x_mm": xx, "z_mm": zz, "region": mesh.MaterialCF(region_index, default=-1.0)(points).reshape(xx.shape)}
+    for key, cf in fields.items():
+        sampled[key] = np.asarray(cf(points)).reshape(xx.shape)
+    return sampled
+
+
+def _catheter_mask(sampled: dict[str, np.ndarray]) -> np.ndarray:
+    catheter = [names.SUBDOMAINS.index(name) for name in CATHETER_PARTS]
+    return np.isin(sampled["region"], catheter)
+
+
+def _draw_catheter(ax, sampled) -> None:
+    ax.contourf(sampled["x_mm"], sampled["z_mm"], _catheter_mask(sampled).astype(float), levels=[0.5, 1.5], colors=["0.6"])
+    ax.axhline(0.0, color="k", lw=0.6, ls="--")
+    ax.set_xlabel("x [mm] (blood flow →)")
+    ax.set_ylabel("z [mm]")
+    ax.set_aspect("equal")
+
+
+def temperature_figure(sampled: dict[str, np.ndarray], threshold: float, title: str, path: Path) -> None:
+    """T with the lesion (white) and the 50 °C isotherm (dashed) in the xz-plane."""
+    fig, ax = plt.subplots(figsize=(7, 5))
+    temperature = np.ma.masked_where(_catheter_mask(sampled), sampled["temperature_c"])
+    image = ax.contourf(sampled["x_mm"], sampled["z_mm"], temperature, levels=np.linspace(37, max(60.0, temperature.max()), 30), cmap="inferno", extend="both")
+    fig.colorbar(image, ax=ax, label="T [°C]")
+    tissue = sampled["region"] == names.SUBDOMAINS.index(names.TISSUE)
+    lesion = np.where(tissue, sampled["lesion_field"], 0.0)
+    ax.contour(sampled["x_mm"], sampled["z_mm"], lesion, levels=[threshold], colors="white", linewidths=1.5)
+    ax.contour(sampled["x_mm"], sampled["z_mm"], np.where(tissue, sampled["temperature_c"], 0), levels=[50.0], colors="cyan", linewidths=0.8, linestyles="--")
+    _draw_catheter(ax, sampled)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def field_figure(sampled: dict[str, np.ndarray], title: str, path: Path) -> None:
+    """|E| in the xz-plane on a log scale."""
+    fig, ax = plt.subplots(figsize=(7, 5))
+    field = np.ma.masked_where(_catheter_mask(sampled) | (sampled["electric_field_v_per_m"] <= 0), sampled["electric_field_v_per_m"])
+    image = ax.pcolormesh(sampled["x_mm"], sampled["z_mm"], field, norm=LogNorm(vmin=max(field.min(), field.max() * 1e-3), vmax=field.max()), cmap="viridis", shading="auto")
+    fig.colorbar(image, ax=ax, label="|E| [V/m]")
+    _draw_catheter(ax, sampled)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def timeseries_figure(rows: list[dict[str, float]], path: Path) -> None:
+    """Power, impedance and temperatures against time."""
+    t = np.array([r["time_s"] for r in rows])
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    top.plot(t, [r["power_w"] for r in rows], label="power [W]")
+    top.plot(t, [r["impedance_ohm"] for r in rows], label="impedance [Ω]")
+    top.plot(t, [r["voltage_v"] for r in rows], label="voltage [V]")
+    top.legend()
+    top.grid(alpha=0.3)
+    for key, label in (("max_tissue_temperature_c", "max tissue"), ("max_blood_temperature_c", "max blood"), ("thermistor_c", "thermistor")):
+        bottom.plot(t, [r[key] for r in rows], label=label)
+    bottom.set_ylabel("T [°C]")
+    bottom.set_xlabel("t [s]")
+    bottom.legend()
+    bottom.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

@@ -1,0 +1,41 @@
+"""Shared fixtures: coarse meshes are built once per session (each takes ~10 s)."""
+
+from __future__ import annotations
+
+import functools
+
+import ngsolve as ng
+import pytest
+
+from rfasim.config import build_scenario
+from rfasim.geometry.meshing import generate_mesh
+
+ng.SetNumThreads(2)
+
+#: a protocol short enough for tests: 3 s of RF, 2 s of relaxation
+SHORT_PROTOCOL = {"rf_duration_s": 3.0, "relaxation_s": 2.0, "time_step_rf_s": 0.5, "time_step_relaxation_s": 1.0}
+
+
+def scenario(**sections):
+    """A coarse scenario with the given section overrides."""
+    overrides = {"mesh": {"resolution": "coarse"}}
+    for name, values in sections.items():
+        overrides[name] = overrides.get(name, {}) | values
+    return build_scenario(overrides=overrides)
+
+
+@functools.lru_cache(maxsize=None)
+def _mesh(angle: float, direction: str) -> ng.Mesh:
+    return generate_mesh(scenario(placement={"angle_deg": angle, "tilt_direction": direction}))
+
+
+@pytest.fixture(scope="session")
+def coarse_mesh():
+    """Coarse mesh of the default (0°) scenario."""
+    return _mesh(0.0, "downstream")
+
+
+@pytest.fixture(scope="session")
+def mesh_at():
+    """Factory: coarse mesh at a tilt angle and direction (cached)."""
+    return _mesh

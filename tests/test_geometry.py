@@ -1,0 +1,124 @@
+"""Areas of the named boundaries and volumes of the subdomains against hand-computed values."""
+
+from __future__ import annotations
+
+import math
+
+import ngsolve as ng
+import pytest
+from scipy.integrate import quad
+
+from rfasim.geometry import names
+from tests.conftest import scenario
+
+MM = 1e-3
+S = scenario()
+r = S.catheter.diameter_mm / 2 * MM
+L = S.catheter.electrode_length_mm * MM
+r_ch = S.catheter.channel_diameter_mm / 2 * MM
+z_ch = S.catheter.channel_bottom_mm * MM
+a = S.catheter.pore_diameter_mm / 2 * MM
+r_th = S.catheter.thermistor_diameter_mm / 2 * MM
+n_pores = S.catheter.pore_count
+delta = S.placement.indentation_mm * MM
+R = S.domain.radius_mm * MM
+H_b, H_t, H_p = (S.domain.blood_height_mm * MM, S.domain.tissue_thickness_mm * MM, S.domain.board_thickness_mm * MM)
+
+
+def opening_on_cylinder(radius: float) -> float:
+    """Area a radial pore of radius a cuts out of a coaxial cylinder of ``radius``."""
+    return quad(lambda s: 2 * radius * math.asin(math.sqrt(a * a - s * s) / radius), -a, a)[0]
+
+
+def pore_wall() -> float:
+    """Lateral area of one pore between the channel wall and the electrode surface."""
+    return quad(lambda psi: a * (math.sqrt(r**2 - (a * math.cos(psi)) ** 2) - math.sqrt(r_ch**2 - (a * math.cos(psi)) ** 2)), 0, 2 * math.pi)[0]
+
+
+def pore_volume() -> float:
+    """Volume of one pore between the channel wall and the electrode surface."""
+    return quad(lambda y: 2 * math.sqrt(a * a - y * y) * (math.sqrt(r * r - y * y) - math.sqrt(r_ch**2 - y * y)), -a, a)[0]
+
+
+capsule = 2 / 3 * math.pi * r**3 + math.pi * r**2 * (L - r)
+cap_volume = math.pi * delta**2 * (3 * r - delta) / 3
+irrigation = math.pi * r_ch**2 * (L - z_ch) + n_pores * pore_volume()
+thermistor = 4 / 3 * math.pi * r_th**3
+shaft = math.pi * r**2 * (H_b - (L - delta))
+electrode_outer = 2 * math.pi * r**2 + 2 * math.pi * r * (L - r) - n_pores * opening_on_cylinder(r)
+
+TILT_INVARIANT_AREAS = {
+    names.ELECTRODE_TOP: math.pi * (r**2 - r_ch**2),
+    names.IRRIGATION_INLET: math.pi * r_ch**2,
+    names.PORE_OUTLET: n_pores * opening_on_cylinder(r),
+    names.THERMISTOR_SURFACE: 4 * math.pi * r_th**2,
+    names.IRRIGATION_WALL: 2 * math.pi * r_ch * (L - z_ch) - n_pores * opening_on_cylinder(r_ch) + math.pi * r_ch**2
+    + n_pores * pore_wall(),
+    names.BOARD_TOP: math.pi * R**2,
+    names.BOARD_BOTTOM: math.pi * R**2,
+    names.BOARD_LATERAL: 2 * math.pi * R * H_p,
+    names.TISSUE_LATERAL: 2 * math.pi * R * H_t,
+    names.BLOOD_LATERAL: 2 * math.pi * R * H_b,
+}
+VERTICAL_AREAS = TILT_INVARIANT_AREAS | {
+    names.ELECTRODE_TISSUE: 2 * math.pi * r * delta,
+    names.ELECTRODE_BLOOD: electrode_outer - 2 * math.pi * r * delta,
+    names.TISSUE_TOP: math.pi * (R**2 - (2 * r * delta - delta**2)),
+    names.SHAFT_BLOOD: 2 * math.pi * r * (H_b - (L - delta)),
+    names.SHAFT_EXIT: math.pi * r**2,
+    names.BLOOD_TOP: math.pi * (R**2 - r**2),
+}
+VERTICAL_VOLUMES = {
+    names.ELECTRODE: capsule - irrigation - thermistor,
+    names.IRRIGATION: irrigation,
+    names.THERMISTOR: thermistor,
+    names.SHAFT: shaft,
+    names.TISSUE: math.pi * R**2 * H_t - cap_volume,
+    names.BOARD: math.pi * R**2 * H_p,
+    names.BLOOD: math.pi * R**2 * H_b - (capsule - cap_volume) - shaft,
+}
+
+
+def area(mesh: ng.Mesh, name: str) -> float:
+    return ng.Integrate(1, mesh, ng.BND, definedon=mesh.Boundaries(name))
+
+
+def volume(mesh: ng.Mesh, name: str) -> float:
+    return ng.Integrate(1, mesh, definedon=mesh.Materials(name))
+
+
+def test_every_boundary_and_subdomain_is_named(coarse_mesh):
+    assert set(coarse_mesh.GetBoundaries()) == set(VERTICAL_AREAS)
+    assert set(coarse_mesh.GetMaterials()) == set(names.SUBDOMAINS)
+
+
+@pytest.mark.parametrize("name", sorted(VERTICAL_AREAS))
+def test_boundary_area_vertical(coarse_mesh, name):
+    assert area(coarse_mesh, name) == pytest.approx(VERTICAL_AREAS[name], rel=0.01)
+
+
+@pytest.mark.parametrize("name", sorted(VERTICAL_VOLUMES))
+def test_subdomain_volume_vertical(coarse_mesh, name):
+    assert volume(coarse_mesh, name) == pytest.approx(VERTICAL_VOLUMES[name], rel=0.01)
+
+
+def test_tilted_catheter_keeps_its_parts(mesh_at):
+    mesh = mesh_at(60.0, "downstream")
+    for name in (names.ELECTRODE_TOP, names.IRRIGATION_INLET, names.PORE_OUTLET, names.THERMISTOR_SURFACE, names.IRRIGATION_WALL):
+        assert area(mesh, name) == pytest.approx(TILT_INVARIANT_AREAS[name], rel=0.01), name
+    outer = area(mesh, names.ELECTRODE_BLOOD) + area(mesh, names.ELECTRODE_TISSUE)
+    assert outer == pytest.approx(electrode_outer, rel=0.01)
+    for name in (names.ELECTRODE, names.IRRIGATION, names.THERMISTOR, names.BOARD):
+        assert volume(mesh, name) == pytest.approx(VERTICAL_VOLUMES[name], rel=0.01), name
+    # the subdomains tile the cylinder (the far-field curved-geometry error is ~2e-5 relative)
+    total = sum(volume(mesh, name) for name in names.SUBDOMAINS)
+    assert total == pytest.approx(math.pi * R**2 * (H_b + H_t + H_p), rel=1e-4)
+
+
+def test_tilt_leans_the_shaft_downstream(mesh_at):
+    mesh = mesh_at(45.0, "downstream")
+    centroid_x = ng.Integrate(ng.x, mesh, definedon=mesh.Materials(names.SHAFT)) / volume(mesh, names.SHAFT)
+    assert centroid_x > 5 * MM
+    mirrored = mesh_at(45.0, "upstream")
+    centroid_mirror = ng.Integrate(ng.x, mirrored, definedon=mirrored.Materials(names.SHAFT)) / volume(mirrored, names.SHAFT)
+    assert centroid_mirror == pytest.approx(-centroid_x, rel=0.01)
