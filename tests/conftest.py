@@ -26,7 +26,7 @@ def scenario(**sections):
 
 @functools.lru_cache(maxsize=None)
 def _mesh(angle: float, direction: str) -> ng.Mesh:
-    return generate_mesh(scenario(placement={"angle_deg": angle, "tilt_direction": direction}))
+    return generate_mesh(scenario(placement={"angle_deg": angle, "tilt_direction": direction})).mesh
 
 
 @pytest.fixture(scope="session")

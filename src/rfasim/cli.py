@@ -135,7 +135,7 @@ def calibrate(
     scenario = resolve(scenario_file, overrides_from_flags(None, None, None, None, resolution))
     ng.SetNumThreads(threads)
     with ng.TaskManager():
-        mesh = generate_mesh(scenario)
+        mesh = generate_mesh(scenario).mesh
         solver = ElectroThermal(mesh, scenario)
         sigma = solver.conductivity(solver.heat.new_field(scenario.thermal.body_temperature_c))
         resistance, achieved = calibrate_external_resistance(mesh, scenario, sigma)

@@ -68,6 +68,7 @@ def measure(scenario: Scenario, tissue: TissueTopology, result: ElectroThermalRe
 class RunResult:
     scenario: Scenario
     mesh: ng.Mesh
+    indentation: float  # applied [m]
     solver: ElectroThermal
     electrothermal: ElectroThermalResult
     lesion: LesionReport
@@ -83,8 +84,9 @@ def run_scenario(
     log = StageLog()
     ng.SetNumThreads(threads)
     with ng.TaskManager():
-        mesh = log.timed("geometry+mesh", lambda: generate_mesh(scenario))
+        meshed = log.timed("geometry+mesh", lambda: generate_mesh(scenario))
+        mesh = meshed.mesh
         solver = log.timed("setup", lambda: ElectroThermal(mesh, scenario, velocity=None))
         result = log.timed("electro-thermal", lambda: solver.run(on_step))
         lesion = log.timed("lesion", lambda: measure(scenario, solver.tissue, result))
-    return RunResult(scenario, mesh, solver, result, lesion, log, time.perf_counter() - start)
+    return RunResult(scenario, mesh, meshed.indentation, solver, result, lesion, log, time.perf_counter() - start)

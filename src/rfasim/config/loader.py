@@ -40,9 +40,13 @@ def _merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
 
 
 def build_scenario(data: dict[str, Any] | None = None, overrides: dict[str, Any] | None = None) -> Scenario:
-    """Validate nested ``data`` (as read from TOML) with ``overrides`` applied on top."""
+    """Validate nested ``data`` (as read from TOML) with ``overrides`` applied on top.
+
+    Both are merged into the full defaults first, so a partial table (one property of the
+    electrode, say) keeps the other defaults of that very table."""
+    defaults = Scenario().model_dump()
     try:
-        return Scenario.model_validate(_merge(data or {}, overrides or {}))
+        return Scenario.model_validate(_merge(_merge(defaults, data or {}), overrides or {}))
     except ValidationError as error:
         raise ConfigError(_first_error_line(error)) from None
 
@@ -52,9 +56,11 @@ def load_scenario(path: Path | None, overrides: dict[str, Any] | None = None) ->
     data: dict[str, Any] = {}
     if path is not None:
         try:
-            data = tomllib.loads(Path(path).read_text())
+            data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ConfigError(f"scenario file not found: {path}") from None
+        except (OSError, UnicodeDecodeError) as error:
+            raise ConfigError(f"cannot read scenario file {path}: {error}") from None
         except tomllib.TOMLDecodeError as error:
             raise ConfigError(f"{path}: invalid TOML: {error}") from None
     return build_scenario(data, overrides)

@@ -29,9 +29,10 @@ def option(default: Any, description: str, source: str = "choose") -> Any:
 
 
 class Section(BaseModel):
-    """A config section: unknown keys and wrong types are errors; values are immutable."""
+    """A config section: unknown keys, wrong types (no "30" for 30) and non-finite numbers are
+    errors; values are immutable."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False, validate_default=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False, validate_default=True)
 
     def si(self, name: str) -> float:
         """The field ``name`` converted to SI by its declared unit."""

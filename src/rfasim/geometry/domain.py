@@ -24,16 +24,35 @@ def layers(domain: DomainConfig) -> tuple[TopoDS_Shape, TopoDS_Shape, TopoDS_Sha
     return blood, tissue, board
 
 
-def assemble(scenario: Scenario) -> tuple[TopoDS_Shape, CatheterParts]:
-    """All subdomains glued into one conforming shape, each solid carrying its material name.
+#: faces smaller than this come from near-tangent cuts (e.g. the tissue plane grazing a pore)
+SLIVER_AREA = 1e-9  # m² (1e-3 mm²; the smallest intended face, a pore outlet piece, is ~5e-8 m²)
+#: indentation nudges tried, in order, to move away from a near-tangent configuration
+NUDGES_UM = (0.0, 2.0, -2.0, 5.0, -5.0, 10.0, -10.0)
+
+
+def assemble(scenario: Scenario) -> tuple[TopoDS_Shape, CatheterParts, float]:
+    """All subdomains glued into one conforming shape, each solid carrying its material name;
+    returns (shape, catheter, applied indentation [m]).
 
     The parts are glued, never fused: a boolean union of electrode and shaft would merge their
     faces under one name. Boundary names are assigned on the mesh (see meshing.name_boundaries).
+    Where the tissue plane would just graze a pore (a sliver face that netgen cannot mesh), the
+    indentation is nudged by a few micrometres; the applied value is returned and reported.
     """
+    placement = scenario.placement
+    for nudge in NUDGES_UM:
+        indentation = placement.indentation_mm + nudge * 1e-3
+        shape, catheter = _glue(scenario, placement.model_copy(update={"indentation_mm": indentation}))
+        if min(face.mass for face in shape.faces) > SLIVER_AREA:
+            return shape, catheter, indentation * 1e-3
+    raise RuntimeError("catheter placement produces degenerate (sliver) faces for every nudge tried")
+
+
+def _glue(scenario: Scenario, placement) -> tuple[TopoDS_Shape, CatheterParts]:
     blood, tissue, board = layers(scenario.domain)
     d = scenario.domain
     shaft_length = 2 * math.hypot(d.si("radius_mm"), d.si("blood_height_mm"))  # always leaves the domain
-    catheter = build_catheter(scenario.catheter, scenario.placement, shaft_length)
+    catheter = build_catheter(scenario.catheter, placement, shaft_length)
     inside = blood + tissue
     solids = {
         names.BLOOD: blood - catheter.outer,

@@ -83,11 +83,19 @@ def name_boundaries(ngmesh, scenario: Scenario) -> None:
         ngmesh.SetBCName(number - 1, name)
 
 
-def generate_mesh(scenario: Scenario) -> ng.Mesh:
+@dataclass(frozen=True)
+class MeshedDomain:
+    """The mesh and the placement it was built for."""
+
+    mesh: ng.Mesh
+    indentation: float  # applied indentation [m] (see domain.assemble)
+
+
+def generate_mesh(scenario: Scenario) -> MeshedDomain:
     """Mesh of the whole domain for the scenario's placement and resolution, curved to
     ``mesh.geometry_order``, with named subdomains and boundaries."""
     resolution = RESOLUTIONS[scenario.mesh.resolution]
-    shape, catheter = assemble(scenario)
+    shape, catheter, indentation = assemble(scenario)
     mm = 1e-3
     for solid in shape.solids:
         if solid.name in (names.ELECTRODE, names.IRRIGATION, names.THERMISTOR):
@@ -98,7 +106,7 @@ def generate_mesh(scenario: Scenario) -> ng.Mesh:
     name_boundaries(ngmesh, scenario)
     mesh = ng.Mesh(ngmesh)
     mesh.Curve(scenario.mesh.geometry_order)
-    return mesh
+    return MeshedDomain(mesh, indentation)
 
 
 def mesh_statistics(mesh: ng.Mesh) -> dict[str, int]:

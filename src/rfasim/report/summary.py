@@ -7,6 +7,7 @@ import io
 import math
 
 from rfasim.pipeline import RunResult
+from rfasim.units import mm
 
 
 def summary(run: RunResult) -> dict:
@@ -28,7 +29,7 @@ def summary(run: RunResult) -> dict:
         "lesion_criterion": f"{run.scenario.lesion.criterion} >= {run.scenario.lesion.threshold:g}",
         "cell_death_model": run.scenario.cell_death.model,
         "placement": "prescribed indentation (contact mechanics not yet implemented)",
-        "indentation_mm": placement.indentation_mm,
+        "indentation_mm": mm(run.indentation),
         "angle_deg": placement.signed_angle_deg,
         "contact_force_g_requested": placement.contact_force_g,
         "blood_flow": "still blood (flow stage not yet implemented)",

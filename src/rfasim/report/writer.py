@@ -28,7 +28,9 @@ def check_writable(out: Path) -> None:
     ancestor = out.parent
     while not ancestor.exists():
         ancestor = ancestor.parent
-    if not ancestor.is_dir() or not os.access(ancestor, os.W_OK | os.X_OK):
+    if not ancestor.is_dir():
+        raise OutputError(f"cannot create output folder {out}: {ancestor} is not a folder")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
         raise OutputError(f"output folder is not writable: {out}")
     if out.exists() and not os.access(out, os.W_OK | os.X_OK):
         raise OutputError(f"output folder is not writable: {out}")

@@ -1,0 +1,77 @@
+"""Whole-pipeline runs on the coarse mesh with a short protocol: tilt range, mirror symmetry,
+divergence handling."""
+
+from __future__ import annotations
+
+import math
+
+import ngsolve as ng
+import numpy as np
+import pytest
+
+from rfasim.lesion import lesion_points
+from rfasim.physics import electrothermal
+from rfasim.physics.electrothermal import ElectroThermal, SolverDivergence
+from rfasim.pipeline import measure, run_scenario
+from tests.conftest import scenario
+
+TILT_PROTOCOL = {"rf_duration_s": 6.0, "relaxation_s": 4.0, "time_step_rf_s": 1.0, "time_step_relaxation_s": 2.0}
+
+
+def run_at(mesh, angle: float, direction: str = "downstream"):
+    s = scenario(placement={"angle_deg": angle, "tilt_direction": direction}, protocol=TILT_PROTOCOL)
+    solver = ElectroThermal(mesh, s)
+    result = solver.run()
+    return s, solver, result, measure(s, solver.tissue, result)
+
+
+@pytest.fixture(scope="module")
+def runs(mesh_at):
+    cases = [(0.0, "downstream"), (30.0, "downstream"), (30.0, "upstream"), (45.0, "downstream"), (60.0, "downstream"), (90.0, "downstream")]
+    return {case: run_at(mesh_at(*case), *case) for case in cases}
+
+
+@pytest.mark.parametrize("angle", [0.0, 30.0, 45.0, 60.0, 90.0])
+def test_run_completes_at_every_tilt(runs, angle):
+    s, _, result, lesion = runs[(angle, "downstream")]
+    assert result.max_power_error < 1e-3
+    assert all(math.isfinite(v) for row in result.timeseries for k, v in row.items() if k != "impedance_ohm")
+    assert lesion.isotherm.volume > 0 and lesion.isotherm.depth > 0
+    assert lesion.damage.volume <= lesion.isotherm.volume
+    assert 60 < result.initial_impedance < 250
+
+
+def x_extent(s, solver, result):
+    tissue = solver.tissue
+    values = np.zeros(len(tissue.reference_points))
+    values[tissue.vertices] = result.peak_tissue_temperature
+    points = lesion_points(tissue.reference_points, tissue.tets, values, s.lesion.isotherm_c)
+    return points[:, 0].min(), points[:, 0].max()
+
+
+def test_opposite_tilts_give_mirror_image_lesions(runs):
+    plus, minus = runs[(30.0, "downstream")], runs[(30.0, "upstream")]
+    for kind in ("damage", "isotherm"):
+        a, b = getattr(plus[3], kind), getattr(minus[3], kind)
+        for metric in ("depth", "width", "volume", "surface_width", "surface_length"):
+            assert getattr(a, metric) == pytest.approx(getattr(b, metric), rel=0.05, abs=1e-5), (kind, metric)
+    low_plus, high_plus = x_extent(*plus[:3])
+    low_minus, high_minus = x_extent(*minus[:3])
+    assert low_plus == pytest.approx(-high_minus, rel=0.05)
+    assert high_plus == pytest.approx(-low_minus, rel=0.05)
+
+
+def test_tilted_lesion_is_skewed_away_from_the_shaft(runs):
+    """With the shaft leaning to +x, the electrode's body lies on the +x side and heats it more."""
+    low, high = x_extent(*runs[(60.0, "downstream")][:3])
+    assert high > -low
+    low0, high0 = x_extent(*runs[(0.0, "downstream")][:3])
+    assert high0 == pytest.approx(-low0, rel=0.05)
+
+
+def test_divergence_stops_the_run(monkeypatch):
+    """A non-finite heat source must raise, not produce a lesion."""
+    monkeypatch.setattr(electrothermal, "joule_heating", lambda sigma, phi: ng.CF(math.nan))
+    s = scenario(protocol=TILT_PROTOCOL)
+    with pytest.raises(SolverDivergence, match="non-finite"):
+        run_scenario(s)
