@@ -1,0 +1,93 @@
+"""`rfasim run` end to end on the coarse mesh with a short protocol: every output is written,
+readable and consistent; a diverging solver leaves nothing behind."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+
+import ngsolve as ng
+import pytest
+from typer.testing import CliRunner
+
+from rfasim.cli import EXIT_SOLVER_FAILURE, app
+from rfasim.config import build_scenario
+from rfasim.physics import electrothermal
+
+SCENARIO = """
+[protocol]
+rf_duration_s = 3.0
+relaxation_s = 2.0
+time_step_rf_s = 1.0
+time_step_relaxation_s = 1.0
+[mesh]
+resolution = "coarse"
+"""
+REQUIRED_KEYS = {
+    "depth_mm", "width_mm", "volume_mm3", "surface_width_mm", "isotherm50_depth_mm", "isotherm50_width_mm",
+    "isotherm50_volume_mm3", "max_tissue_temperature_c", "max_blood_temperature_c", "thermistor_max_c",
+    "initial_impedance_ohm", "max_power_error", "wall_time_s",
+}
+FILES = {"summary.json", "config.json", "timeseries.csv", "rf_off.vtu", "final.vtu", "temperature_lesion.png", "electric_field.png", "timeseries.png"}
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("cli")
+    scenario_file = folder / "short.toml"
+    scenario_file.write_text(SCENARIO)
+    out = folder / "out"
+    result = CliRunner().invoke(app, ["run", str(scenario_file), "--angle", "30", "--power", "25", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    return out, result
+
+
+def test_every_output_is_written(finished_run):
+    out, result = finished_run
+    assert {p.name for p in out.iterdir()} == FILES
+    assert "depth D =" in result.stdout and "volume V =" in result.stdout
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".out.")]  # no staging left
+
+
+def test_summary_and_config_are_consistent(finished_run):
+    out, _ = finished_run
+    summary = json.loads((out / "summary.json").read_text())
+    assert REQUIRED_KEYS <= set(summary)
+    assert all(math.isfinite(summary[k]) for k in REQUIRED_KEYS)
+    assert summary["max_power_error"] < 1e-3
+    assert summary["depth_mm"] <= summary["isotherm50_depth_mm"] + 1e-9
+    config = build_scenario(json.loads((out / "config.json").read_text()))
+    assert config.placement.angle_deg == 30 and config.protocol.power_w == 25 and config.protocol.rf_duration_s == 3
+
+
+def test_timeseries_has_every_step(finished_run):
+    out, _ = finished_run
+    rows = list(csv.DictReader((out / "timeseries.csv").open()))
+    assert [float(r["time_s"]) for r in rows] == pytest.approx([1, 2, 3, 4, 5])
+    assert set(rows[0]) == {"time_s", "power_w", "voltage_v", "current_a", "impedance_ohm", "thermistor_c", "max_tissue_temperature_c", "max_blood_temperature_c"}
+    for row in rows[:3]:
+        assert float(row["power_w"]) == pytest.approx(25, rel=1e-3)
+    assert float(rows[-1]["power_w"]) == 0
+
+
+def test_vtk_files_carry_the_fields(finished_run):
+    out, _ = finished_run
+    for name, expected in (("rf_off.vtu", {"temperature_c", "potential_v", "electric_field_v_per_m", "dead_fraction", "lesion"}), ("final.vtu", {"temperature_c", "dead_fraction", "lesion"})):
+        header = (out / name).read_bytes().split(b"<AppendedData")[0].decode()
+        assert header.startswith('<?xml version="1.0"?>\n<VTKFile type="UnstructuredGrid"')
+        arrays = set(re.findall(r'<DataArray [^>]*Name="([^"]+)"', header))
+        assert expected <= arrays, name
+
+
+def test_diverging_solver_exits_nonzero_and_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.setattr(electrothermal, "joule_heating", lambda sigma, phi: ng.CF(math.nan))
+    scenario_file = tmp_path / "short.toml"
+    scenario_file.write_text(SCENARIO)
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["run", str(scenario_file), "--out", str(out)])
+    assert result.exit_code == EXIT_SOLVER_FAILURE
+    assert "diverged" in result.stderr
+    assert not out.exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["short.toml"]
