@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
-OUT    ?= results/default
+OUT    ?= results/run
 ARGS   ?=
 
 .PHONY: run test install clean benchmark

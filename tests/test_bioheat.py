@@ -17,13 +17,18 @@ CONDUCTIVITY = 1 + ng.x**2 + 0.5 * ng.y * ng.z
 SHAPE = ng.sin(math.pi * ng.x) * ng.cos(0.5 * math.pi * ng.y) * ng.exp(ng.z)
 
 
-def solve_mms(h: float, order: int, steps: int = 2, dt: float = 0.5):
+VELOCITY = ng.CF((1.0, 0.5, 0.0))
+
+
+def solve_mms(h: float, order: int, steps: int = 2, dt: float = 0.5, velocity=None):
     """T*(x, t) = (1 + t)·s(x): implicit Euler is exact in time for it, so the error is spatial."""
     mesh = cube_mesh(h)
-    solver = HeatSolver(mesh, order, FACES, lambda T: ng.CF(HEAT_CAPACITY), lambda T: CONDUCTIVITY)
+    solver = HeatSolver(mesh, order, FACES, lambda T: ng.CF(HEAT_CAPACITY), lambda T: CONDUCTIVITY, velocity)
     time = ng.Parameter(0.0)
     exact = (1 + time) * SHAPE
     source = HEAT_CAPACITY * SHAPE - (1 + time) * divergence(CONDUCTIVITY * gradient(SHAPE))
+    if velocity is not None:
+        source = source + HEAT_CAPACITY * (1 + time) * (velocity * gradient(SHAPE))
     temperature = solver.new_field(0.0)
     temperature.Set(exact)
     for n in range(1, steps + 1):
@@ -32,9 +37,10 @@ def solve_mms(h: float, order: int, steps: int = 2, dt: float = 0.5):
     return solver.space.ndof, errors(mesh, temperature, exact, order)
 
 
+@pytest.mark.parametrize("velocity", [None, VELOCITY], ids=["diffusion", "advection"])
 @pytest.mark.parametrize("order, sizes", [(1, (0.4, 0.2, 0.1)), (2, (0.5, 0.25, 0.125))])
-def test_heat_converges_at_the_optimal_rate(order, sizes):
-    results = [solve_mms(h, order) for h in sizes]
+def test_heat_converges_at_the_optimal_rate(order, sizes, velocity):
+    results = [solve_mms(h, order, velocity=velocity) for h in sizes]
     ndofs = [n for n, _ in results]
     l2 = rates(ndofs, [l2_error for _, (l2_error, _) in results])
     h1 = rates(ndofs, [h1_error for _, (_, h1_error) in results])

@@ -101,8 +101,13 @@ def run(
     ) as progress:
         task = progress.add_task("meshing + setup", total=scenario.protocol.rf_duration_s + scenario.protocol.relaxation_s)
 
+        reported = [0.0]
+
         def on_step(t: float, t_end: float) -> None:
             progress.update(task, completed=t, total=t_end, description="electro-thermal")
+            if not console.is_terminal and t >= reported[0] + 0.1 * t_end - 1e-9:
+                reported[0] = t  # a log file gets a plain line every 10 % of simulated time
+                print(f"rfasim: simulated {t:.1f}/{t_end:.0f} s", file=sys.stderr, flush=True)
 
         try:
             result = run_scenario(scenario, on_step, threads=threads)

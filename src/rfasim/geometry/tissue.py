@@ -14,6 +14,19 @@ import numpy as np
 from rfasim.geometry import names
 
 
+def region_tets(mesh: ng.Mesh, region: str) -> np.ndarray:
+    """(m, 4) vertex indices of the tetrahedra of subdomain ``region``."""
+    ngmesh = mesh.ngmesh
+    indices = [i for i in range(1, ngmesh.GetNDomains() + 1) if ngmesh.GetMaterial(i) == region]
+    volume = ngmesh.Elements3D().NumPy()
+    return volume["nodes"][np.isin(volume["index"], indices), :4].astype(np.int64) - 1
+
+
+def region_vertices(mesh: ng.Mesh, region: str) -> np.ndarray:
+    """Sorted indices of the vertices of subdomain ``region``."""
+    return np.unique(region_tets(mesh, region))
+
+
 @dataclass(frozen=True)
 class TissueTopology:
     """Reference coordinates of all mesh vertices [m], tissue tetrahedra and upper-surface triangles."""
@@ -27,10 +40,7 @@ class TissueTopology:
     def from_mesh(cls, mesh: ng.Mesh, reference_points: np.ndarray | None = None) -> "TissueTopology":
         ngmesh = mesh.ngmesh
         materials = {i: ngmesh.GetMaterial(i) for i in range(1, ngmesh.GetNDomains() + 1)}
-        volume = ngmesh.Elements3D().NumPy()
-        tissue_index = [i for i, name in materials.items() if name == names.TISSUE]
-        in_tissue = np.isin(volume["index"], tissue_index)
-        tets = volume["nodes"][in_tissue, :4].astype(np.int64) - 1
+        tets = region_tets(mesh, names.TISSUE)
         faces = []
         for number, fd in enumerate(ngmesh.FaceDescriptors(), start=1):
             touches_tissue = names.TISSUE in (materials.get(fd.domin), materials.get(fd.domout))

@@ -15,7 +15,7 @@ from typing import Callable
 import ngsolve as ng
 import numpy as np
 
-from rfasim.physics.fem import curved_quadrature_bonus
+from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus
 
 PropertyLaw = Callable[[ng.CoefficientFunction], ng.CoefficientFunction]
 
@@ -37,6 +37,7 @@ class HeatSolver:
         self.heat_capacity = heat_capacity
         self.conductivity = conductivity
         self.velocity = velocity
+        self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=velocity is None)
 
     def new_field(self, value: float) -> ng.GridFunction:
         field = ng.GridFunction(self.space, "temperature")
@@ -69,8 +70,7 @@ class HeatSolver:
         following.Set(boundary_values, ng.BND)
         rhs = linear.vec.CreateVector()
         rhs.data = linear.vec - form.mat * following.vec
-        solver = "sparsecholesky" if symmetric else "umfpack"
-        following.vec.data += form.mat.Inverse(self.space.FreeDofs(), inverse=solver) * rhs
+        following.vec.data += self.linear.solve(form.mat, rhs)
         if not np.all(np.isfinite(following.vec.FV().NumPy())):
             raise FloatingPointError("bioheat step produced non-finite temperatures")
         return following

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import ngsolve as ng
 import numpy as np
 
-from rfasim.physics.fem import curved_quadrature_bonus
+from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus
 
 
 @dataclass
@@ -56,6 +56,7 @@ class PotentialSolver:
         self.robin = mesh.Boundaries(robin)
         self.external_resistance = external_resistance
         self._driven_name = driven
+        self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True)
         # exact for the polynomial part of σ|∇Φ|² on curved elements up to the usual mapping error
         self._quadrature_order = 2 * order + 2
         self._driven_dofs = np.flatnonzero(np.array(self.space.GetDofs(self.driven), dtype=bool))
@@ -90,7 +91,7 @@ class PotentialSolver:
                 linear += -robin_data * v * ng.ds(definedon=self.robin)
             rhs.data = linear.Assemble().vec
         rhs.data -= form.mat * solution.vec
-        solution.vec.data += form.mat.Inverse(self.space.FreeDofs(), inverse="sparsecholesky") * rhs
+        solution.vec.data += self.linear.solve(form.mat, rhs)
         return solution, form.mat
 
     def solve_at_power(self, sigma: ng.CoefficientFunction, power: float) -> PotentialState:

@@ -16,7 +16,7 @@ import numpy as np
 
 from rfasim.config.schema import CellDeathConfig, Scenario
 from rfasim.geometry import names
-from rfasim.geometry.tissue import TissueTopology
+from rfasim.geometry.tissue import TissueTopology, region_vertices
 from rfasim.materials import laws_by_subdomain
 from rfasim.physics.bioheat import HeatSolver
 from rfasim.physics.celldeath import ArrheniusThreeState, CellDeathModel, ONeillThreeState, advance, substeps_for
@@ -103,7 +103,6 @@ class ElectroThermal:
         self.scenario = scenario
         order = scenario.mesh.element_order
         laws = laws_by_subdomain(scenario)
-        self._laws = laws
 
         def piecewise(prop: str) -> Callable[[ng.CoefficientFunction], ng.CoefficientFunction]:
             return lambda temperature: mesh.MaterialCF(
@@ -124,9 +123,7 @@ class ElectroThermal:
             {names.IRRIGATION_INLET: thermal.saline_temperature_c}, default=thermal.body_temperature_c
         )
         self.tissue = TissueTopology.from_mesh(mesh)
-        self._region_vertices = {
-            region: _vertices_of(mesh, region) for region in (names.TISSUE, names.BLOOD)
-        }
+        self._region_vertices = {names.TISSUE: self.tissue.vertices, names.BLOOD: region_vertices(mesh, names.BLOOD)}
         self._thermistor_volume = ng.Integrate(1, mesh, definedon=mesh.Materials(names.THERMISTOR))
 
     def vertex_values(self, gf: ng.GridFunction, region: str) -> np.ndarray:
@@ -212,13 +209,6 @@ class ElectroThermal:
             "max_tissue_temperature_c": float(self.vertex_values(temperature, names.TISSUE).max()),
             "max_blood_temperature_c": float(self.vertex_values(temperature, names.BLOOD).max()),
         }
-
-
-def _vertices_of(mesh: ng.Mesh, region: str) -> np.ndarray:
-    ngmesh = mesh.ngmesh
-    indices = [i for i in range(1, ngmesh.GetNDomains() + 1) if ngmesh.GetMaterial(i) == region]
-    volume = ngmesh.Elements3D().NumPy()
-    return np.unique(volume["nodes"][np.isin(volume["index"], indices), :4].astype(np.int64) - 1)
 
 
 def _copy(gf: ng.GridFunction | None) -> ng.GridFunction | None:

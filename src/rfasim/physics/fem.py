@@ -3,9 +3,46 @@
 from __future__ import annotations
 
 import ngsolve as ng
+from ngsolve.krylovspace import CGSolver, GMResSolver
 
 
 def curved_quadrature_bonus(mesh: ng.Mesh) -> int:
     """Extra quadrature order for curved elements: the mapped integrands are rational, and the
     default rule misses ∫σ|∇Φ|² by ~0.04 % on the coarse mesh (geometry order 2)."""
     return 2 * (max(mesh.GetCurveOrder(), 1) - 1)
+
+
+class ReusedFactorization:
+    """Solves a sequence of systems A_n x = b_n whose matrices change slowly (coefficients lagged
+    in temperature): the sparse direct factorization of an earlier A preconditions CG (symmetric)
+    or GMRes, and is refreshed whenever the Krylov solver needs more than ``max_iterations``.
+    The first system, and every refresh, is solved directly."""
+
+    def __init__(self, freedofs, symmetric: bool, tolerance: float = 1e-11, max_iterations: int = 25):
+        self.freedofs = freedofs
+        self.symmetric = symmetric
+        self.tolerance = tolerance
+        self.max_iterations = max_iterations
+        self._factor = None
+        self.factorizations = 0
+        self.iterations = 0
+
+    def _refactor(self, matrix: ng.BaseMatrix) -> None:
+        self._factor = matrix.Inverse(self.freedofs, inverse="sparsecholesky" if self.symmetric else "umfpack")
+        self.factorizations += 1
+
+    def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector) -> ng.BaseVector:
+        """x on the free dofs (zero elsewhere) with A x = b there."""
+        if self._factor is not None:
+            krylov = (CGSolver if self.symmetric else GMResSolver)(
+                mat=matrix, pre=self._factor, tol=self.tolerance, maxiter=self.max_iterations
+            )
+            solution = krylov.Solve(rhs)
+            self.iterations += krylov.iterations
+            residuals = krylov.residuals
+            if residuals and residuals[-1] <= self.tolerance * max(residuals[0], 1e-300):
+                return solution
+        self._refactor(matrix)
+        solution = rhs.CreateVector()
+        solution.data = self._factor * rhs
+        return solution
