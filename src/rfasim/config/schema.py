@@ -259,7 +259,9 @@ class LesionConfig(Section):
 class MeshConfig(Section):
     """Mesh resolution (presets in rfasim.geometry.meshing.RESOLUTIONS)."""
 
-    resolution: Literal["coarse", "medium", "fine"] = option("coarse", "mesh preset")
+    resolution: Literal["coarse", "medium", "fine"] = option(
+        "medium", "mesh preset (default chosen in docs/resolution.md: ~1.2 min per run; D, W within 1 %, V within 2.5 % of fine)"
+    )
     element_order: int = option(1, "polynomial order of the potential and temperature elements")
     geometry_order: int = option(2, "order of the curved-element geometry approximation")
 

@@ -89,6 +89,8 @@ class MeshedDomain:
 
     mesh: ng.Mesh
     indentation: float  # applied indentation [m] (see domain.assemble)
+    tip_centre: tuple[float, float, float]  # centre of the electrode's tip sphere [m]
+    axis: tuple[float, float, float]  # unit vector along the catheter, from the tip up the shaft
 
 
 def generate_mesh(scenario: Scenario) -> MeshedDomain:
@@ -106,7 +108,7 @@ def generate_mesh(scenario: Scenario) -> MeshedDomain:
     name_boundaries(ngmesh, scenario)
     mesh = ng.Mesh(ngmesh)
     mesh.Curve(scenario.mesh.geometry_order)
-    return MeshedDomain(mesh, indentation)
+    return MeshedDomain(mesh, indentation, catheter.tip_centre, catheter.axis)
 
 
 def mesh_statistics(mesh: ng.Mesh) -> dict[str, int]:

@@ -130,11 +130,6 @@ class ElectroThermal:
         """Values at the vertices of ``region`` (H1 vertex dofs come first, in vertex order)."""
         return gf.vec.FV().NumPy()[: self.mesh.nv][self._region_vertices[region]]
 
-    def initial_impedance(self) -> float:
-        """R_sys = V²/P at uniform body temperature (independent of P)."""
-        temperature = self.heat.new_field(self.scenario.thermal.body_temperature_c)
-        return self.potential.solve_at_power(self.conductivity(temperature), self.scenario.protocol.power_w).impedance
-
     def run(self, on_step: Callable[[float, float], None] | None = None) -> ElectroThermalResult:
         scenario = self.scenario
         model = cell_death_model(scenario.cell_death, scenario.thermal.body_temperature_c)
@@ -175,14 +170,14 @@ class ElectroThermal:
             np.maximum(peak, end, out=peak)
             temperature = following
             t = step.t_end
-            row = self._record(t, step.power, circuit, temperature)
+            row = self._record(t, circuit, temperature)
             timeseries.append(row)
             for key, (region, limit) in SAFETY_LIMITS.items():
                 column = "max_tissue_temperature_c" if region == names.TISSUE else "max_blood_temperature_c"
                 if exceedance[key] is None and row[column] > limit:
                     exceedance[key] = t
-            if step.power > 0 and (rf_off is None or rf_off.time < t) and t >= scenario.protocol.rf_duration_s - 1e-9:
-                rf_off = Snapshot(t, _copy(temperature), _copy(potential_field), state.copy())
+            if step.power > 0 and t >= scenario.protocol.rf_duration_s - 1e-9:  # the last RF step
+                rf_off = Snapshot(t, temperature, potential_field, state.copy())  # every step makes new fields
             if on_step is not None:
                 on_step(t, steps[-1].t_end)
         final = Snapshot(t, temperature, None, state)
@@ -196,7 +191,7 @@ class ElectroThermal:
             first_exceedance_s=exceedance,
         )
 
-    def _record(self, t: float, power: float, circuit: tuple[float, float, float], temperature) -> dict[str, float]:
+    def _record(self, t: float, circuit: tuple[float, float, float], temperature) -> dict[str, float]:
         voltage, current, impedance = circuit
         thermistor = ng.Integrate(temperature, self.mesh, definedon=self.mesh.Materials(names.THERMISTOR))
         return {
@@ -209,11 +204,3 @@ class ElectroThermal:
             "max_tissue_temperature_c": float(self.vertex_values(temperature, names.TISSUE).max()),
             "max_blood_temperature_c": float(self.vertex_values(temperature, names.BLOOD).max()),
         }
-
-
-def _copy(gf: ng.GridFunction | None) -> ng.GridFunction | None:
-    if gf is None:
-        return None
-    duplicate = ng.GridFunction(gf.space, gf.name)
-    duplicate.vec.data = gf.vec
-    return duplicate
