@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import sys
 from enum import Enum
 from pathlib import Path
@@ -12,8 +14,9 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from rfasim.config import ConfigError, load_scenario, scenario_to_toml
+from rfasim.config import ConfigError, load_scenario, scenario_to_json, scenario_to_toml
 from rfasim.config.schema import Scenario
+from rfasim.physics.checkpoint import CheckpointStore
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="rfasim: cardiac RF ablation simulator.")
 console = Console(stderr=True)
@@ -75,16 +78,33 @@ def run(
     duration: Optional[float] = typer.Option(None, "--duration", help="RF duration [s]"),
     resolution: Optional[Resolution] = ResolutionOpt,
     out: Path = typer.Option(Path("results/run"), "--out", help="output folder (replaced atomically)"),
+    resume: Optional[Path] = typer.Option(
+        None, "--resume", help="continue the killed run whose output folder was DIR, from its last checkpoint"
+    ),
     threads: int = typer.Option(min(2, os.cpu_count() or 1), "--threads", help="NGSolve TaskManager threads"),
 ) -> None:
     """Simulate one ablation and write summary, config, time series, VTK and figures to OUT."""
-    from rfasim.report.writer import OutputError, check_writable
+    from rfasim.report.writer import OutputError, check_writable, checkpoint_folder
 
-    scenario = resolve(scenario_file, overrides_from_flags(force, angle, power, duration, resolution, tilt_direction))
+    flags = overrides_from_flags(force, angle, power, duration, resolution, tilt_direction)
+    if resume is not None:
+        if scenario_file is not None or flags:
+            fail("--resume takes the scenario from the checkpoint: give no scenario file or physics flags")
+        out, restart = resume, checkpoint_folder(resume)
+        if not (restart / CheckpointStore.FILE).exists():
+            fail(f"no checkpoint to resume for {resume} (looked in {restart})")
+        scenario = resolve(None, json.loads((restart / "config.json").read_text()))
+    else:
+        scenario = resolve(scenario_file, flags)
+        restart = checkpoint_folder(out)
     try:
         check_writable(out)
     except OutputError as error:
         fail(str(error))
+    if resume is None:
+        shutil.rmtree(restart, ignore_errors=True)
+        restart.mkdir(parents=True)
+        (restart / "config.json").write_text(scenario_to_json(scenario))
     console.print(
         "[yellow]note:[/] contact mechanics and blood flow are not implemented yet: the catheter sits at "
         f"indentation {scenario.placement.indentation_mm} mm (force {scenario.placement.contact_force_g} g is recorded only) "
@@ -110,10 +130,12 @@ def run(
                 print(f"rfasim: simulated {t:.1f}/{t_end:.0f} s", file=sys.stderr, flush=True)
 
         try:
-            result = run_scenario(scenario, on_step, threads=threads)
+            result = run_scenario(scenario, on_step, threads=threads, checkpoint_folder=restart, resume=resume is not None)
         except SolverDivergence as error:
+            shutil.rmtree(restart, ignore_errors=True)
             fail(f"solver diverged, no lesion reported: {error}", EXIT_SOLVER_FAILURE)
     data = write_run(result, out)
+    shutil.rmtree(restart, ignore_errors=True)
     print(human_summary(data))
     print(f"outputs in {out}")
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import resource
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 import ngsolve as ng
@@ -19,6 +20,7 @@ from rfasim.config.schema import Scenario
 from rfasim.geometry.meshing import generate_mesh
 from rfasim.geometry.tissue import TissueTopology
 from rfasim.lesion import LesionMetrics, measure_lesion
+from rfasim.physics.checkpoint import CheckpointStore, mesh_fingerprint
 from rfasim.physics.electrothermal import ElectroThermal, ElectroThermalResult
 
 
@@ -77,9 +79,13 @@ class RunResult:
 
 
 def run_scenario(
-    scenario: Scenario, on_step: Callable[[float, float], None] | None = None, threads: int = 2
+    scenario: Scenario, on_step: Callable[[float, float], None] | None = None, threads: int = 2,
+    checkpoint_folder: Path | None = None, resume: bool = False,
 ) -> RunResult:
-    """Run every stage for ``scenario``; raises SolverDivergence rather than return a bad lesion."""
+    """Run every stage for ``scenario``; raises SolverDivergence rather than return a bad lesion.
+
+    With ``checkpoint_folder`` the electro-thermal loop saves its state there every
+    ``protocol.checkpoint_interval_s``; with ``resume`` it continues from the saved state."""
     start = time.perf_counter()
     log = StageLog()
     ng.SetNumThreads(threads)
@@ -87,6 +93,11 @@ def run_scenario(
         meshed = log.timed("geometry+mesh", lambda: generate_mesh(scenario))
         mesh = meshed.mesh
         solver = log.timed("setup", lambda: ElectroThermal(mesh, scenario, velocity=None))
-        result = log.timed("electro-thermal", lambda: solver.run(on_step))
+        store = None
+        if checkpoint_folder is not None:
+            fingerprint = mesh_fingerprint(np.asarray(mesh.ngmesh.Coordinates()), mesh.ne)
+            store = CheckpointStore(checkpoint_folder, scenario.protocol.checkpoint_interval_s, fingerprint)
+        state = store.load() if resume and store is not None else None
+        result = log.timed("electro-thermal", lambda: solver.run(on_step, store, state))
         lesion = log.timed("lesion", lambda: measure(scenario, solver.tissue, result))
     return RunResult(scenario, mesh, meshed.indentation, solver, result, lesion, log, time.perf_counter() - start)

@@ -210,6 +210,9 @@ class ProtocolConfig(Section):
     relaxation_s: float = quantity(60.0, "s", "choose (paper: 'long'; see docs/model.md)", "thermal relaxation after RF off", ge=0)
     time_step_rf_s: float = quantity(0.5, "s", "choose (time-step study in docs)", "time step while RF is on", gt=0)
     time_step_relaxation_s: float = quantity(2.0, "s", "choose", "time step during relaxation", gt=0)
+    checkpoint_interval_s: float = quantity(
+        10.0, "s", "choose", "simulated time between restart checkpoints (0: none)", ge=0
+    )
 
 
 class ArrheniusParameters(Section):

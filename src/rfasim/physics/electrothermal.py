@@ -19,6 +19,7 @@ from rfasim.geometry import names
 from rfasim.geometry.tissue import TissueTopology, region_vertices
 from rfasim.materials import laws_by_subdomain
 from rfasim.physics.bioheat import HeatSolver
+from rfasim.physics.checkpoint import CheckpointStore, LoopState
 from rfasim.physics.celldeath import ArrheniusThreeState, CellDeathModel, ONeillThreeState, advance, substeps_for
 from rfasim.physics.electrical import PotentialSolver, joule_heating
 
@@ -130,30 +131,40 @@ class ElectroThermal:
         """Values at the vertices of ``region`` (H1 vertex dofs come first, in vertex order)."""
         return gf.vec.FV().NumPy()[: self.mesh.nv][self._region_vertices[region]]
 
-    def run(self, on_step: Callable[[float, float], None] | None = None) -> ElectroThermalResult:
+    def run(
+        self, on_step: Callable[[float, float], None] | None = None, checkpoints: CheckpointStore | None = None,
+        resume: LoopState | None = None,
+    ) -> ElectroThermalResult:
+        """March the protocol; save to ``checkpoints`` when due; continue from ``resume`` if given."""
         scenario = self.scenario
         model = cell_death_model(scenario.cell_death, scenario.thermal.body_temperature_c)
         steps = protocol_steps(scenario)
-        temperature = self.heat.new_field(scenario.thermal.body_temperature_c)
         tissue_vertices = self.tissue.vertices
-        state = model.initial_state(len(tissue_vertices))
-        peak = temperature.vec.FV().NumPy()[tissue_vertices].copy()
-        timeseries: list[dict[str, float]] = []
-        exceedance: dict[str, float | None] = {key: None for key in SAFETY_LIMITS}
-        max_power_error = 0.0
-        initial_impedance = math.nan
+        temperature = self.heat.new_field(scenario.thermal.body_temperature_c)
+        if resume is None:
+            initial = temperature.vec.FV().NumPy()
+            resume = LoopState(
+                steps_done=0, temperature=initial.copy(), cell_state=model.initial_state(len(tissue_vertices)),
+                peak_tissue_temperature=initial[tissue_vertices].copy(), first_exceedance_s={key: None for key in SAFETY_LIMITS},
+            )
+        loop = resume
+        temperature.vec.FV().NumPy()[:] = loop.temperature
         rf_off: Snapshot | None = None
-        potential_field = None
-        t = 0.0
-        for step in steps:
+        if loop.rf_off_time is not None:
+            rf_off = Snapshot(loop.rf_off_time, self._field(self.heat.space, loop.rf_off_temperature),
+                              self._field(self.potential.space, loop.rf_off_potential), loop.rf_off_cell_state)
+        t = steps[loop.steps_done - 1].t_end if loop.steps_done else 0.0
+        for index in range(loop.steps_done, len(steps)):
+            step = steps[index]
+            potential_field = None
             if step.power > 0:
                 sigma = self.conductivity(temperature)
                 solution = self.potential.solve_at_power(sigma, step.power)
                 potential_field = solution.potential
                 source = joule_heating(sigma, potential_field)
-                max_power_error = max(max_power_error, solution.power_error)
-                if math.isnan(initial_impedance):
-                    initial_impedance = solution.impedance
+                loop.max_power_error = max(loop.max_power_error, solution.power_error)
+                if math.isnan(loop.initial_impedance):
+                    loop.initial_impedance = solution.impedance
                 circuit = (solution.voltage, solution.current, solution.impedance)
             else:
                 source = 0.0
@@ -164,32 +175,46 @@ class ElectroThermal:
                 raise SolverDivergence(f"t = {step.t_end:.2f} s: {error}") from None
             start = temperature.vec.FV().NumPy()[tissue_vertices]
             end = following.vec.FV().NumPy()[tissue_vertices]
-            state = advance(model, state, start, end, step.dt, substeps_for(step.dt, scenario.cell_death.max_substep_s))
-            if not np.all(np.isfinite(state)):
+            substeps = substeps_for(step.dt, scenario.cell_death.max_substep_s)
+            loop.cell_state = advance(model, loop.cell_state, start, end, step.dt, substeps)
+            if not np.all(np.isfinite(loop.cell_state)):
                 raise SolverDivergence(f"t = {step.t_end:.2f} s: cell-death state became non-finite")
-            np.maximum(peak, end, out=peak)
+            np.maximum(loop.peak_tissue_temperature, end, out=loop.peak_tissue_temperature)
             temperature = following
             t = step.t_end
             row = self._record(t, circuit, temperature)
-            timeseries.append(row)
+            loop.timeseries.append(row)
             for key, (region, limit) in SAFETY_LIMITS.items():
                 column = "max_tissue_temperature_c" if region == names.TISSUE else "max_blood_temperature_c"
-                if exceedance[key] is None and row[column] > limit:
-                    exceedance[key] = t
+                if loop.first_exceedance_s[key] is None and row[column] > limit:
+                    loop.first_exceedance_s[key] = t
             if step.power > 0 and t >= scenario.protocol.rf_duration_s - 1e-9:  # the last RF step
-                rf_off = Snapshot(t, temperature, potential_field, state.copy())  # every step makes new fields
+                rf_off = Snapshot(t, temperature, potential_field, loop.cell_state.copy())
+                loop.rf_off_time, loop.rf_off_cell_state = t, rf_off.state
+                loop.rf_off_temperature = temperature.vec.FV().NumPy().copy()
+                loop.rf_off_potential = potential_field.vec.FV().NumPy().copy()
+            loop.steps_done = index + 1
+            if checkpoints is not None and checkpoints.due(t) and loop.steps_done < len(steps):
+                loop.temperature = temperature.vec.FV().NumPy().copy()
+                checkpoints.save(loop, t)
             if on_step is not None:
                 on_step(t, steps[-1].t_end)
-        final = Snapshot(t, temperature, None, state)
+        final = Snapshot(t, temperature, None, loop.cell_state)
         return ElectroThermalResult(
-            timeseries=timeseries,
+            timeseries=loop.timeseries,
             rf_off=rf_off or final,
             final=final,
-            peak_tissue_temperature=peak,
-            max_power_error=max_power_error,
-            initial_impedance=initial_impedance,
-            first_exceedance_s=exceedance,
+            peak_tissue_temperature=loop.peak_tissue_temperature,
+            max_power_error=loop.max_power_error,
+            initial_impedance=loop.initial_impedance,
+            first_exceedance_s=loop.first_exceedance_s,
         )
+
+    @staticmethod
+    def _field(space: ng.FESpace, values: np.ndarray) -> ng.GridFunction:
+        field = ng.GridFunction(space)
+        field.vec.FV().NumPy()[:] = values
+        return field
 
     def _record(self, t: float, circuit: tuple[float, float, float], temperature) -> dict[str, float]:
         voltage, current, impedance = circuit

@@ -16,6 +16,13 @@ from rfasim.report.fields import snapshot_fields, write_vtk
 from rfasim.report.summary import summary, timeseries_csv
 
 
+def checkpoint_folder(out: Path) -> Path:
+    """Where a run writing to ``out`` keeps its restart files (beside ``out``, since ``out``
+    itself appears only when the run is complete)."""
+    out = Path(out).absolute()
+    return out.parent / f".{out.name}.checkpoint"
+
+
 class OutputError(ValueError):
     """The output folder cannot be written."""
 

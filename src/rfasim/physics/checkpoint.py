@@ -1,0 +1,81 @@
+"""Restart files of the electro-thermal loop: everything the loop carries from step to step.
+
+A checkpoint is one ``.npz`` (arrays) with a JSON member (scalars, time series), written to a
+temporary name and renamed, so a kill at any moment leaves the previous checkpoint intact.
+The mesh is not stored: it is rebuilt from the resolved scenario (netgen is deterministic for the
+same input) and checked against the fingerprint saved here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class LoopState:
+    """State of the time loop after ``steps_done`` steps."""
+
+    steps_done: int
+    temperature: np.ndarray  # coefficient vector of T
+    cell_state: np.ndarray  # (n_tissue_vertices, 3)
+    peak_tissue_temperature: np.ndarray
+    timeseries: list[dict[str, float]] = field(default_factory=list)
+    first_exceedance_s: dict[str, float | None] = field(default_factory=dict)
+    max_power_error: float = 0.0
+    initial_impedance: float = float("nan")
+    rf_off_time: float | None = None
+    rf_off_temperature: np.ndarray | None = None
+    rf_off_potential: np.ndarray | None = None
+    rf_off_cell_state: np.ndarray | None = None
+
+
+def mesh_fingerprint(points: np.ndarray, n_elements: int) -> list[float]:
+    """A cheap identity check of a rebuilt mesh."""
+    return [float(len(points)), float(n_elements), float(np.sum(points)), float(np.sum(points**2))]
+
+
+class CheckpointStore:
+    """Saves the loop state every ``interval`` simulated seconds into ``folder/checkpoint.npz``."""
+
+    FILE = "checkpoint.npz"
+    ARRAYS = ("temperature", "cell_state", "peak_tissue_temperature", "rf_off_temperature", "rf_off_potential", "rf_off_cell_state")
+
+    def __init__(self, folder: Path, interval: float, fingerprint: list[float]):
+        self.folder = Path(folder)
+        self.interval = interval
+        self.fingerprint = fingerprint
+        self._last_saved_time = 0.0
+
+    @property
+    def path(self) -> Path:
+        return self.folder / self.FILE
+
+    def due(self, t: float) -> bool:
+        return self.interval > 0 and t >= self._last_saved_time + self.interval - 1e-9
+
+    def save(self, state: LoopState, t: float) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        arrays = {name: getattr(state, name) for name in self.ARRAYS if getattr(state, name) is not None}
+        scalars = {k: v for k, v in vars(state).items() if k not in self.ARRAYS}
+        scalars["fingerprint"] = self.fingerprint
+        temporary = self.folder / f".{self.FILE}.tmp.npz"
+        np.savez(temporary, meta=np.array(json.dumps(scalars)), **arrays)
+        os.replace(temporary, self.path)
+        self._last_saved_time = t
+
+    def load(self) -> LoopState:
+        with np.load(self.path) as data:
+            scalars = json.loads(str(data["meta"]))
+            arrays = {name: data[name].copy() for name in self.ARRAYS if name in data.files}
+        saved = scalars.pop("fingerprint")
+        if not np.allclose(saved, self.fingerprint, rtol=1e-12, atol=0):
+            raise ValueError(f"{self.path}: the rebuilt mesh differs from the checkpoint's; cannot resume")
+        state = LoopState(**scalars, **arrays)
+        if state.timeseries:
+            self._last_saved_time = state.timeseries[-1]["time_s"]
+        return state

@@ -1,0 +1,89 @@
+"""Restart files: a run killed with SIGKILL mid-heating and resumed gives the same lesion."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rfasim.physics.checkpoint import CheckpointStore, LoopState
+from rfasim.report.writer import checkpoint_folder
+
+RFASIM = str(Path(sys.executable).with_name("rfasim"))
+SCENARIO = """
+[protocol]
+rf_duration_s = 8.0
+relaxation_s = 2.0
+time_step_rf_s = 0.5
+time_step_relaxation_s = 1.0
+checkpoint_interval_s = 1.0
+[mesh]
+resolution = "coarse"
+"""
+LESION_KEYS = ("depth_mm", "width_mm", "volume_mm3", "surface_width_mm", "isotherm50_depth_mm", "isotherm50_width_mm", "isotherm50_volume_mm3", "max_tissue_temperature_c", "thermistor_max_c")
+
+
+def test_store_round_trip_and_mesh_check(tmp_path):
+    state = LoopState(
+        steps_done=3, temperature=np.arange(5.0), cell_state=np.ones((2, 3)) / 3, peak_tissue_temperature=np.array([40.0, 41.0]),
+        timeseries=[{"time_s": 1.5, "power_w": 30.0}], first_exceedance_s={"x": None}, max_power_error=1e-7, initial_impedance=121.0,
+    )
+    store = CheckpointStore(tmp_path, interval=1.0, fingerprint=[5.0, 2.0, 1.0, 3.0])
+    assert store.due(1.0) and not store.due(0.5)
+    store.save(state, 1.5)
+    assert not store.due(2.0) and store.due(2.5)
+    loaded = CheckpointStore(tmp_path, 1.0, [5.0, 2.0, 1.0, 3.0]).load()
+    assert loaded.steps_done == 3 and loaded.timeseries == state.timeseries and loaded.rf_off_time is None
+    np.testing.assert_array_equal(loaded.cell_state, state.cell_state)
+    with pytest.raises(ValueError, match="mesh differs"):
+        CheckpointStore(tmp_path, 1.0, [5.0, 2.0, 1.0, 3.5]).load()
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([RFASIM, "run", *args], capture_output=True, text=True, timeout=600)
+
+
+def test_killed_run_resumes_to_the_same_lesion(tmp_path):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SCENARIO)
+    reference = run(str(scenario), "--out", str(tmp_path / "whole"))
+    assert reference.returncode == 0, reference.stderr
+    assert not checkpoint_folder(tmp_path / "whole").exists()  # cleaned up after success
+
+    out = tmp_path / "killed"
+    restart = checkpoint_folder(out) / CheckpointStore.FILE
+    process = subprocess.Popen([RFASIM, "run", str(scenario), "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not restart.exists():
+        time.sleep(0.2)
+    assert restart.exists(), "no checkpoint appeared"
+    time.sleep(1.0)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    assert not out.exists()
+    with np.load(restart) as data:
+        saved_time = json.loads(str(data["meta"]))["timeseries"][-1]["time_s"]
+    assert 0 < saved_time < 8.0  # killed while heating
+
+    resumed = run("--resume", str(out))
+    assert resumed.returncode == 0, resumed.stderr
+    whole = json.loads((tmp_path / "whole" / "summary.json").read_text())
+    again = json.loads((out / "summary.json").read_text())
+    for key in LESION_KEYS:
+        assert again[key] == pytest.approx(whole[key], rel=1e-6, abs=1e-9), key
+    rows_whole = (tmp_path / "whole" / "timeseries.csv").read_text().splitlines()
+    rows_again = (out / "timeseries.csv").read_text().splitlines()
+    assert len(rows_again) == len(rows_whole)
+
+
+def test_resume_without_checkpoint_is_bad_input(tmp_path):
+    result = run("--resume", str(tmp_path / "nothing"))
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0 and "no checkpoint" in result.stderr
