@@ -6,7 +6,6 @@ import json
 import os
 import shutil
 import sys
-from enum import Enum
 from pathlib import Path
 from typing import Any, Optional
 
@@ -15,27 +14,13 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from rfasim.config import ConfigError, load_scenario, scenario_to_json, scenario_to_toml
+from rfasim.cli_support import EXIT_BAD_INPUT, EXIT_SOLVER_FAILURE, Resolution, fail  # noqa: F401 (re-exported)
 from rfasim.config.schema import Scenario
 from rfasim.physics.checkpoint import CheckpointStore
+from rfasim.study import study_command
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="rfasim: cardiac RF ablation simulator.")
 console = Console(stderr=True)
-
-EXIT_BAD_INPUT = 2
-EXIT_SOLVER_FAILURE = 3
-
-
-class Resolution(str, Enum):
-    coarse = "coarse"
-    medium = "medium"
-    fine = "fine"
-
-
-def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
-    """One line on stderr, then exit."""
-    print(f"rfasim: error: {message}", file=sys.stderr)
-    raise typer.Exit(code)
-
 
 def overrides_from_flags(
     force: float | None, angle: float | None, power: float | None, duration: float | None,
@@ -168,6 +153,8 @@ def calibrate(
         resistance, achieved = calibrate_external_resistance(mesh, scenario, sigma)
     print(f"external_resistance_ohm_m2 = {resistance:.6g}  # R_sys = {achieved:.3f} Ω at {scenario.mesh.resolution} resolution")
 
+
+app.command("study")(study_command)
 
 if __name__ == "__main__":
     app()

@@ -17,9 +17,10 @@ class ConfigError(ValueError):
     """A scenario that cannot be used; the message is one line meant for the user."""
 
 
-def _first_error_line(error: ValidationError) -> str:
+def first_error_line(error: ValidationError, prefix: str = "") -> str:
+    """One line for the first validation error, naming the dotted key (under ``prefix``)."""
     first = error.errors()[0]
-    where = ".".join(str(part) for part in first["loc"]) or "scenario"
+    where = ".".join([*([prefix] if prefix else []), *(str(part) for part in first["loc"])]) or "scenario"
     kind = first["type"]
     if kind == "extra_forbidden":
         return f"unknown key '{where}'"
@@ -29,11 +30,12 @@ def _first_error_line(error: ValidationError) -> str:
     return f"{where}: {message}" if kind != "value_error" else message
 
 
-def _merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+def merge_tables(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``overrides`` applied recursively (nested tables merge, values replace)."""
     merged = dict(base)
     for key, value in overrides.items():
         if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            merged[key] = _merge(merged[key], value)
+            merged[key] = merge_tables(merged[key], value)
         else:
             merged[key] = value
     return merged
@@ -46,9 +48,9 @@ def build_scenario(data: dict[str, Any] | None = None, overrides: dict[str, Any]
     electrode, say) keeps the other defaults of that very table."""
     defaults = Scenario().model_dump()
     try:
-        return Scenario.model_validate(_merge(_merge(defaults, data or {}), overrides or {}))
+        return Scenario.model_validate(merge_tables(merge_tables(defaults, data or {}), overrides or {}))
     except ValidationError as error:
-        raise ConfigError(_first_error_line(error)) from None
+        raise ConfigError(first_error_line(error)) from None
 
 
 def load_scenario(path: Path | None, overrides: dict[str, Any] | None = None) -> Scenario:

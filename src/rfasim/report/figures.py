@@ -31,13 +31,13 @@ def sample_plane(mesh: ng.Mesh, fields: dict[str, ng.CoefficientFunction], half_
     return sampled
 
 
-def _catheter_mask(sampled: dict[str, np.ndarray]) -> np.ndarray:
+def catheter_mask(sampled: dict[str, np.ndarray]) -> np.ndarray:
     catheter = [names.SUBDOMAINS.index(name) for name in CATHETER_PARTS]
     return np.isin(sampled["region"], catheter)
 
 
 def _draw_catheter(ax, sampled) -> None:
-    ax.contourf(sampled["x_mm"], sampled["z_mm"], _catheter_mask(sampled).astype(float), levels=[0.5, 1.5], colors=["0.6"])
+    ax.contourf(sampled["x_mm"], sampled["z_mm"], catheter_mask(sampled).astype(float), levels=[0.5, 1.5], colors=["0.6"])
     ax.axhline(0.0, color="k", lw=0.6, ls="--")
     ax.set_xlabel("x [mm] (blood flow →)")
     ax.set_ylabel("z [mm]")
@@ -47,7 +47,7 @@ def _draw_catheter(ax, sampled) -> None:
 def temperature_figure(sampled: dict[str, np.ndarray], threshold: float, title: str, path: Path) -> None:
     """T with the lesion (white) and the 50 °C isotherm (dashed) in the xz-plane."""
     fig, ax = plt.subplots(figsize=(7, 5))
-    temperature = np.ma.masked_where(_catheter_mask(sampled), sampled["temperature_c"])
+    temperature = np.ma.masked_where(catheter_mask(sampled), sampled["temperature_c"])
     image = ax.contourf(sampled["x_mm"], sampled["z_mm"], temperature, levels=np.linspace(37, max(60.0, temperature.max()), 30), cmap="inferno", extend="both")
     fig.colorbar(image, ax=ax, label="T [°C]")
     tissue = sampled["region"] == names.SUBDOMAINS.index(names.TISSUE)
@@ -64,7 +64,7 @@ def temperature_figure(sampled: dict[str, np.ndarray], threshold: float, title: 
 def field_figure(sampled: dict[str, np.ndarray], title: str, path: Path) -> None:
     """|E| in the xz-plane on a log scale."""
     fig, ax = plt.subplots(figsize=(7, 5))
-    field = np.ma.masked_where(_catheter_mask(sampled) | (sampled["electric_field_v_per_m"] <= 0), sampled["electric_field_v_per_m"])
+    field = np.ma.masked_where(catheter_mask(sampled) | (sampled["electric_field_v_per_m"] <= 0), sampled["electric_field_v_per_m"])
     image = ax.pcolormesh(sampled["x_mm"], sampled["z_mm"], field, norm=LogNorm(vmin=max(field.min(), field.max() * 1e-3), vmax=field.max()), cmap="viridis", shading="auto")
     fig.colorbar(image, ax=ax, label="|E| [V/m]")
     _draw_catheter(ax, sampled)

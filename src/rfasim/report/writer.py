@@ -71,11 +71,19 @@ def _write_contents(run: RunResult, folder: Path) -> dict:
     return data
 
 
+def current_umask() -> int:
+    """The process umask (reading it means setting it: it is put straight back)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def write_run(run: RunResult, out: Path) -> dict:
     """Write all outputs to ``out`` (replacing it) and return the summary."""
     out = Path(out).absolute()
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
+    staging.chmod(0o777 & ~current_umask())  # mkdtemp makes it private; the result is an ordinary folder
     try:
         data = _write_contents(run, staging)
         if out.exists():
