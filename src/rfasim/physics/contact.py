@@ -1,0 +1,611 @@
+"""Frictionless contact of the rigid electrode with the hyperelastic tissue (paper §2.2–2.3).
+
+Tissue: a cylindrical block (radius ``block_radius_mm``, the full slab thickness by default) with
+its top at z = 0, fixed at the bottom, traction-free elsewhere, made of the Costa law
+(:mod:`rfasim.materials.costa`).  The electrode is rigid: a capsule of radius r = diameter/2
+(hemispherical tip, cylinder along the catheter axis; the shaft has the same diameter and is
+treated as a rigid continuation, so the body is a semi-infinite capsule).  Its analytic signed
+distance g(x) is the gap, evaluated at the *deformed* position x = X + u of the tissue top.
+
+Contact is enforced by a penalty energy  ½ ε ∫_{Γtop} ⟨−g(X+u)⟩² dA₀  added to the elastic
+energy; the whole potential is a NGSolve symbolic energy, so Newton uses exact derivatives.
+Placement: the catheter is tilted about the centre of its tip sphere and starts touching the
+surface at the origin (lowest point at z = 0); it is then translated by ``s`` along the push
+direction (the catheter axis towards the tip by default, or vertical).  The indentation depth is
+δ = s·|p_z| (the lowest point of the capsule stays on the hemisphere for tilts in [0°, 90°]).
+
+Force control: s is found by a safeguarded secant iteration on F^{2/3}(s) (Hertz: F ∝ δ^{3/2},
+so F^{2/3} is nearly linear in s), each solve continuing from the nearest converged state with a
+linear predictor.  See docs/contact.md for the choices and their justification.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import ngsolve as ng
+import numpy as np
+from netgen.meshing import MeshingParameters
+from netgen.occ import Cylinder, OCCGeometry, Pnt, Z
+
+from rfasim.config.schema import Scenario
+from rfasim.materials.costa import CostaLaw
+from rfasim.physics.fem import ReusedFactorization
+from rfasim.units import STANDARD_GRAVITY
+
+MM = 1e-3
+GRAM_FORCE = 1e-3 * STANDARD_GRAVITY  # N per gram-force (same factor as rfasim.units "g")
+
+TOP, BOTTOM, LATERAL = "top", "bottom", "lateral"
+
+
+class ContactDivergence(RuntimeError):
+    """Newton or the force-control iteration failed; the state is not returned."""
+
+
+@dataclass(frozen=True)
+class ContactSettings:
+    """Numerical and modelling choices of the contact stage (defaults justified in docs/contact.md)."""
+
+    #: direction in which the catheter is pushed: along its axis (towards the tip) or straight down
+    push_direction: Literal["axis", "vertical"] = "axis"
+    #: which component of the total contact reaction is controlled: along the push direction,
+    #: vertical, or the magnitude of the resultant
+    force_component: Literal["push", "vertical", "magnitude"] = "push"
+    #: radius of the solved tissue block [mm] (None: the domain radius); force insensitive, docs
+    block_radius_mm: float | None = 15.0
+    #: depth of the solved block [mm] (None: the full tissue thickness)
+    block_depth_mm: float | None = None
+    #: polynomial order of the displacement (2: no volumetric locking at κ/C ~ 50)
+    order: int = 2
+    #: mesh size on/under the expected contact patch [mm]
+    contact_h_mm: float = 0.25
+    #: the refined patch: top points within this distance of the capsule placed at
+    #: ``refine_indentation_mm`` [mm]
+    refine_margin_mm: float = 0.5
+    refine_indentation_mm: float = 1.5
+    #: depth of the refined layer below the patch [mm]
+    refine_depth_mm: float = 0.5
+    max_h_mm: float = 6.0
+    grading: float = 0.3
+    #: penalty ε = penalty_factor · μ_ref / h_contact with μ_ref = C·max(b) (the stiffest
+    #: small-strain shear modulus)
+    penalty_factor: float = 100.0
+    #: relative tolerance on the force target
+    force_tolerance: float = 0.004
+    max_force_iterations: int = 20
+    #: first load step and the largest load step, as increments of the indentation depth [mm]
+    #: (the push increment is this divided by |p_z|)
+    initial_step_mm: float = 0.1
+    max_step_mm: float = 0.8
+    #: step halvings allowed after a failed Newton solve (per load step)
+    max_cutbacks: int = 5
+    max_newton_iterations: int = 25
+    #: Newton stops when the sup-norm of the increment is below this fraction of the tip radius
+    newton_tolerance: float = 1e-6
+    #: looser tolerance for the trial solves of the force control; a solve that meets the force
+    #: target is then polished to ``newton_tolerance``
+    trial_newton_tolerance: float = 1e-4
+    #: smallest line-search step length before Newton gives up
+    min_line_search_step: float = 1.0 / 256
+    #: Newton matrix of the contact term: "exact" (second derivative of ½ε⟨−g⟩², whose curvature
+    #: part −ε⟨−g⟩∇²g is negative and makes the matrix indefinite while a trial state penetrates
+    #: deeply) or "gauss_newton" (normal frozen at the iterate: ε H(−g) n⊗n, positive
+    #: semi-definite; the residual and the line-search energy stay exact)
+    contact_hessian: Literal["gauss_newton", "exact"] = "gauss_newton"
+    #: switch to the exact Hessian (quadratic convergence) once a full Newton step is below this
+    #: fraction of the tip radius
+    exact_hessian_below: float = 1e-3
+    #: precondition CG with the factorization of an earlier Newton matrix, refactor when CG needs
+    #: more than 25 iterations (rfasim.physics.fem.ReusedFactorization)
+    reuse_factorization: bool = False
+    #: linear solver for the Newton systems: NGSolve's sparse LDLᵀ (15x faster than umfpack here),
+    #: and a pivoting LU when it breaks down or gives no descent direction (the contact Hessian
+    #: need not be positive definite)
+    inverse: str = "sparsecholesky"
+    fallback_inverse: str = "umfpack"
+    #: a tissue point is "in contact" where its gap is at most this [mm] (deformed configuration)
+    gap_tolerance_mm: float = 1e-3
+    #: extra quadrature order on the contact surface (the penalty integrand has a kink)
+    contact_bonus_intorder: int = 4
+
+
+@dataclass
+class ContactResult:
+    """A converged contact state (lengths in SI unless the name says mm)."""
+
+    displacement: ng.GridFunction  # own copy, on the tissue block mesh (``displacement.space.mesh``)
+    block_radius: float  # radius of the solved block [m]
+    push_distance: float  # s [m] along ``push_direction`` from first touch
+    indentation: float  # δ: depth of the electrode's lowest point below z = 0 [m]
+    tip_centre: tuple[float, float, float]  # centre of the tip sphere after pushing [m]
+    axis: tuple[float, float, float]  # catheter axis (tip → shaft)
+    push_direction: tuple[float, float, float]
+    force_vector: tuple[float, float, float]  # total force of the electrode on the tissue [N]
+    force: float  # the controlled component [N] (see ContactSettings.force_component)
+    contact_area: float  # deformed area of the tissue top with gap ≤ tolerance [m²]
+    contact_centroid: tuple[float, float, float]  # centroid of that patch (deformed) [m]
+    max_penetration: float  # max of −g over the tissue top [m]
+    newton_iterations: int  # total over every solve of this result
+    load_steps: int
+    converged: bool
+    wall_time_s: float
+    ndof: int
+    history: list[tuple[float, float]] = field(default_factory=list)  # (s [m], force [N]) of every solve
+
+    @property
+    def force_g(self) -> float:
+        return self.force / GRAM_FORCE
+
+    @property
+    def indentation_mm(self) -> float:
+        return self.indentation / MM
+
+    @property
+    def contact_area_mm2(self) -> float:
+        return self.contact_area / MM**2
+
+    @property
+    def penetration_ratio(self) -> float:
+        return self.max_penetration / self.indentation if self.indentation > 0 else 0.0
+
+    def displaced_positions(self, points: np.ndarray) -> np.ndarray:
+        """Deformed position X + u(X) of reference points (n, 3) of the tissue top [m]."""
+        return displaced_positions(self.displacement, points, self.block_radius)
+
+    def summary(self) -> dict[str, float]:
+        return {
+            "force_g": self.force_g,
+            "indentation_mm": self.indentation_mm,
+            "contact_area_mm2": self.contact_area_mm2,
+            "max_penetration_mm": self.max_penetration / MM,
+            "centroid_x_mm": self.contact_centroid[0] / MM,
+            "newton_iterations": self.newton_iterations,
+            "load_steps": self.load_steps,
+            "wall_time_s": self.wall_time_s,
+            "ndof": self.ndof,
+        }
+
+
+def displaced_positions(displacement: ng.GridFunction, points: np.ndarray, block_radius: float) -> np.ndarray:
+    """X + u(X) for reference points (n, 3) of the tissue top [m]. Points outside the block
+    radius are returned unchanged (the displacement is negligible there, docs/contact.md);
+    z is clamped to the block (≤ 0) so points on the top surface are found."""
+    points = np.asarray(points, dtype=float)
+    out = points.copy()
+    inside = np.hypot(points[:, 0], points[:, 1]) < block_radius * (1 - 1e-9)
+    if inside.any():
+        mesh = displacement.space.mesh
+        p = points[inside]
+        z = np.minimum(p[:, 2], 0.0) - 1e-12
+        values = displacement(mesh(p[:, 0], p[:, 1], z))
+        out[inside] = p + np.asarray(values).reshape(-1, 3)
+    return out
+
+
+# --------------------------------------------------------------------------- geometry
+def capsule_signed_distance(points: np.ndarray, centre, axis, radius: float) -> np.ndarray:
+    """Signed distance of ``points`` (n, 3) to the semi-infinite capsule (numpy)."""
+    d = np.asarray(points, dtype=float) - np.asarray(centre)
+    s = np.maximum(d @ np.asarray(axis), 0.0)
+    return np.linalg.norm(d - s[:, None] * np.asarray(axis)[None, :], axis=1) - radius
+
+
+def _capsule_gap_cf(position: ng.CoefficientFunction, centre, axis: ng.CoefficientFunction, radius: float):
+    """Signed distance g and outward unit normal ∇g of the capsule at ``position`` (NGSolve)."""
+    d = position - centre
+    s = ng.InnerProduct(d, axis)
+    w = d - ng.IfPos(s, s, 0.0) * axis
+    norm = ng.sqrt(ng.InnerProduct(w, w))
+    return norm - radius, w / norm
+
+
+def catheter_axis(signed_angle_deg: float) -> np.ndarray:
+    """Unit vector tip → shaft after the tilt about +y (positive: shaft towards +x)."""
+    theta = math.radians(signed_angle_deg)
+    return np.array([math.sin(theta), 0.0, math.cos(theta)])
+
+
+def block_mesh(radius: float, depth: float, refine_points: np.ndarray, settings: ContactSettings) -> ng.Mesh:
+    """Tetrahedral mesh of the tissue block {x²+y² ≤ radius², −depth ≤ z ≤ 0} with faces
+    ``top``/``bottom``/``lateral``, refined to ``contact_h`` at ``refine_points`` (n, 3)."""
+    block = Cylinder(Pnt(0, 0, -depth), Z, radius, depth)
+    for face in block.faces:
+        z = face.center.z
+        face.name = TOP if abs(z) < 1e-9 * depth else (BOTTOM if abs(z + depth) < 1e-9 * depth else LATERAL)
+    block.mat("tissue")
+    params = MeshingParameters(maxh=settings.max_h_mm * MM, grading=settings.grading)
+    h = settings.contact_h_mm * MM
+    for p in refine_points:
+        params.RestrictH(float(p[0]), float(p[1]), float(p[2]), h)
+    return ng.Mesh(OCCGeometry(block).GenerateMesh(params))
+
+
+def refinement_points(centre0, axis, push, radius: float, settings: ContactSettings) -> np.ndarray:
+    """Points of the refined zone: top-surface points within ``refine_margin`` of the capsule
+    pushed to ``refine_indentation``, and copies of them down to ``refine_depth``."""
+    h = settings.contact_h_mm * MM
+    s = settings.refine_indentation_mm * MM / abs(push[2])
+    centre = np.asarray(centre0) + s * np.asarray(push)
+    extent = 4 * radius + 2 * s + settings.refine_margin_mm * MM
+    ticks = np.arange(-extent, extent + h / 2, h)
+    x, y = np.meshgrid(ticks + centre[0], ticks)
+    top = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])
+    top = top[capsule_signed_distance(top, centre, axis, radius) <= settings.refine_margin_mm * MM]
+    layers = [top]
+    for z in np.arange(h, settings.refine_depth_mm * MM + h / 2, h):
+        layers.append(top * [1, 1, 0] - [0, 0, z])
+    return np.vstack(layers)
+
+
+# --------------------------------------------------------------------------- the solver
+class ContactSolver:
+    """Penalty contact of a rigid capsule with a Costa-law tissue block; see the module doc.
+
+    ``solve_displacement(s)`` solves for a prescribed push distance, ``solve_force(F)`` for a
+    prescribed contact force; both return a :class:`ContactResult` or raise
+    :class:`ContactDivergence`.
+    """
+
+    def __init__(
+        self,
+        law: CostaLaw,
+        electrode_radius: float,
+        signed_angle_deg: float,
+        tissue_thickness: float,
+        domain_radius: float,
+        settings: ContactSettings = ContactSettings(),
+    ):
+        self.law = law
+        self.radius = electrode_radius
+        self.settings = settings
+        self.axis = catheter_axis(signed_angle_deg)
+        self.push = -self.axis if settings.push_direction == "axis" else np.array([0.0, 0.0, -1.0])
+        if self.push[2] > -1e-6:
+            raise ValueError("the push direction must point into the tissue")
+        self.centre0 = np.array([0.0, 0.0, electrode_radius])  # first touch at the origin
+        block_radius = domain_radius if settings.block_radius_mm is None else min(settings.block_radius_mm * MM, domain_radius)
+        depth = tissue_thickness if settings.block_depth_mm is None else min(settings.block_depth_mm * MM, tissue_thickness)
+        self.block_radius, self.block_depth = block_radius, depth
+        t0 = time.perf_counter()
+        self.mesh = block_mesh(block_radius, depth, refinement_points(self.centre0, self.axis, self.push, electrode_radius, settings), settings)
+        self.mesh_time_s = time.perf_counter() - t0
+        self.space = ng.VectorH1(self.mesh, order=settings.order, dirichlet=BOTTOM)
+        self.u = ng.GridFunction(self.space)
+        self._centre = [ng.Parameter(float(c)) for c in self.centre0]
+        centre_cf = ng.CF(tuple(self._centre))
+        axis_cf = ng.CF(tuple(float(a) for a in self.axis))
+        b = law.b
+        mu_ref = law.stiffness * max(b.b_ff, b.b_ss, b.b_nn, b.b_fs, b.b_fn, b.b_sn)
+        self.penalty = settings.penalty_factor * mu_ref / (settings.contact_h_mm * MM)
+
+        w = self.space.TrialFunction()
+        top = ng.ds(TOP, bonus_intorder=settings.contact_bonus_intorder)
+        gap, _ = _capsule_gap_cf(ng.CF((ng.x, ng.y, ng.z)) + w, centre_cf, axis_cf, electrode_radius)
+        self.form = ng.BilinearForm(self.space, symmetric=True)
+        # .Compile() flattens the expression trees: ~6x faster assembly of the AD Hessian
+        elastic = ng.Variation(law.energy(ng.Id(3) + ng.Grad(w)).Compile() * ng.dx)
+        self.form += elastic
+        self.form += ng.Variation((0.5 * self.penalty * ng.IfPos(-gap, gap * gap, 0.0)).Compile() * top)
+        # the matrix of each Newton step (see ContactSettings.contact_hessian)
+        self.newton_form = self.form
+        if settings.contact_hessian == "gauss_newton":
+            gap_k, normal_k = _capsule_gap_cf(ng.CF((ng.x, ng.y, ng.z)) + self.u, centre_cf, axis_cf, electrode_radius)
+            linear_gap = gap_k + ng.InnerProduct(normal_k, w - self.u)
+            self.newton_form = ng.BilinearForm(self.space, symmetric=True)
+            self.newton_form += ng.Variation(law.energy(ng.Id(3) + ng.Grad(w)).Compile() * ng.dx)
+            self.newton_form += ng.Variation((0.5 * self.penalty * ng.IfPos(-linear_gap, linear_gap * linear_gap, 0.0)).Compile() * top)
+
+        # post-processing coefficient functions of the current state
+        X = ng.CF((ng.x, ng.y, ng.z))
+        self._position = X + self.u
+        self._gap, normal = _capsule_gap_cf(self._position, centre_cf, axis_cf, electrode_radius)
+        self._traction = self.penalty * ng.IfPos(-self._gap, -self._gap, 0.0) * normal  # on the tissue, per dA₀
+        F = ng.Id(3) + ng.Grad(self.u)
+        nanson = ng.Det(F) * ng.Inv(F).trans * ng.CF((0, 0, 1))
+        self._area_ratio = ng.sqrt(ng.InnerProduct(nanson, nanson))
+        self._intorder = 2 * settings.order + settings.contact_bonus_intorder + 4
+        self._states: list[tuple[float, np.ndarray]] = [(0.0, np.zeros(len(self.u.vec)))]
+        self.newton_iterations = 0
+        self.load_steps = 0
+        self._history: list[tuple[float, float]] = []
+        self._linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True, tolerance=1e-9)
+        self._free = np.array(list(self.space.FreeDofs()), dtype=bool)
+        self.log: list[str] = []  # one line per Newton iteration and per load step (diagnostics)
+
+    # ---------------------------------------------------------------- placement
+    def _place(self, s: float) -> None:
+        for parameter, value in zip(self._centre, self.centre0 + s * self.push):
+            parameter.Set(float(value))
+
+    # ---------------------------------------------------------------- Newton
+    def _energy(self, vec) -> float:
+        value = self.form.Energy(vec)
+        return value if math.isfinite(value) else math.inf
+
+    def _newton(self, tolerance: float | None = None) -> int:
+        """Damped Newton from the current ``u``; returns the iterations or raises ContactDivergence."""
+        st = self.settings
+        u = self.u.vec
+        res, trial = u.CreateVector(), u.CreateVector()
+        tol = (st.newton_tolerance if tolerance is None else tolerance) * self.radius
+        energy = self._energy(u)
+        if not math.isfinite(energy):
+            raise ContactDivergence("initial guess has a non-finite energy (inverted elements)")
+        increment_prev = math.inf
+        for iteration in range(1, st.max_newton_iterations + 1):
+            self.form.Apply(u, res)
+            close = increment_prev <= st.exact_hessian_below * self.radius
+            form = self.form if close else self.newton_form
+            form.AssembleLinearization(u)  # (newton_form is linearised at self.u: u is self.u.vec)
+            du, slope, solver = None, math.nan, None
+            for solver in dict.fromkeys((st.inverse, st.fallback_inverse)):
+                try:
+                    if solver == st.inverse and st.reuse_factorization:
+                        du = self._linear.solve(form.mat, res)
+                    else:
+                        du = (form.mat.Inverse(self.space.FreeDofs(), inverse=solver) * res).Evaluate()
+                except Exception:  # noqa: BLE001 - factorization breakdown: try the fallback
+                    continue
+                slope = -ng.InnerProduct(du, res)
+                if math.isfinite(slope):  # (a pivoting LU solves the same system: no use unless breakdown)
+                    break
+            if du is None or not math.isfinite(slope):
+                raise ContactDivergence(f"no finite Newton direction at iteration {iteration} (solvers {st.inverse}, {st.fallback_inverse})")
+            if slope > 0:  # not a descent direction (indefinite Hessian): scaled steepest descent
+                scale = float(np.max(np.abs(du.FV().NumPy()))) / max(float(np.max(np.abs(res.FV().NumPy()))), 1e-300)
+                du.data = scale * res
+                slope = -scale * ng.InnerProduct(res, res)
+            increment = float(np.max(np.abs(du.FV().NumPy())))
+            if increment <= tol:  # quadratic convergence: the full step is below roundoff of the energy
+                u.data -= du
+                self.log.append(f"newton {iteration}: |res| {self._free_norm(res):.3e} |du| {increment:.3e} converged")
+                return iteration
+            step = 1.0
+            while True:
+                trial.data = u - step * du
+                new_energy = self._energy(trial)
+                if new_energy <= energy + 1e-4 * step * slope + 1e-13 * abs(energy):
+                    break
+                step *= 0.5
+                if step < st.min_line_search_step:
+                    raise ContactDivergence(
+                        f"line search failed at Newton iteration {iteration} (energy {energy:.6e}, slope {slope:.3e})"
+                    )
+            u.data = trial
+            energy = new_energy
+            increment_prev = increment if step == 1.0 else math.inf
+            self.log.append(
+                f"newton {iteration}: |res| {self._free_norm(res):.3e} slope {slope:.3e} step {step:g} |du| {increment:.3e} ({solver})"
+            )
+        raise ContactDivergence(
+            f"Newton did not converge in {st.max_newton_iterations} iterations (last increment {increment:.3e} m, tolerance {tol:.1e} m)"
+        )
+
+    def _free_norm(self, vec) -> float:
+        return float(np.linalg.norm(vec.FV().NumPy()[self._free]))
+
+    def _predict(self, s: float) -> None:
+        """Initial guess for push ``s``: linear extrapolation from the two nearest converged states."""
+        ordered = sorted(self._states, key=lambda state: abs(state[0] - s))
+        s1, u1 = ordered[0]
+        guess = u1.copy()
+        if len(ordered) > 1 and ordered[1][0] != s1:
+            s2, u2 = ordered[1]
+            guess += (s - s1) / (s1 - s2) * (u1 - u2)
+        self.u.vec.FV().NumPy()[:] = guess
+        if not math.isfinite(self._energy(self.u.vec)):
+            self.u.vec.FV().NumPy()[:] = u1
+
+    def _solve_at(self, s: float, tolerance: float | None = None) -> float:
+        """Converged state at push ``s`` (with step cutbacks from the nearest state); returns the force."""
+        nearest = min(self._states, key=lambda state: abs(state[0] - s))[0]
+        targets = [s]
+        cutbacks = 0
+        while targets:
+            target = targets[-1]
+            self._place(target)
+            self._predict(target)
+            try:
+                self.newton_iterations += self._newton(tolerance)
+            except ContactDivergence as error:
+                cutbacks += 1
+                if cutbacks > self.settings.max_cutbacks:
+                    raise ContactDivergence(
+                        f"no convergence at push {s / MM:.4f} mm after {cutbacks - 1} step cutbacks: {error}"
+                    ) from error
+                nearest = min(self._states, key=lambda state: abs(state[0] - target))[0]
+                targets.append(0.5 * (nearest + target))
+                continue
+            self.load_steps += 1
+            self.log.append(f"converged at push {target / MM:.5f} mm")
+            self._states.append((target, self.u.vec.FV().NumPy().copy()))
+            targets.pop()
+        force = self._controlled_force(self.force_vector())
+        if not math.isfinite(force):
+            raise ContactDivergence(f"non-finite contact force at push {s / MM:.4f} mm")
+        self._history.append((s, force))
+        return force
+
+    # ---------------------------------------------------------------- outputs
+    def force_vector(self) -> np.ndarray:
+        """Total force of the electrode on the tissue [N] (integral of the penalty traction)."""
+        value = ng.Integrate(self._traction, self.mesh, ng.BND, order=self._intorder, definedon=self.mesh.Boundaries(TOP))
+        return np.array(value, dtype=float)
+
+    def _controlled_force(self, vector: np.ndarray) -> float:
+        component = self.settings.force_component
+        if component == "push":
+            return float(vector @ self.push)
+        if component == "vertical":
+            return float(-vector[2])
+        return float(np.linalg.norm(vector))
+
+    def _top_sample_points(self) -> np.ndarray:
+        """Reference vertices and edge midpoints of the top-surface triangles."""
+        ngmesh = self.mesh.ngmesh
+        top_index = [i for i, fd in enumerate(ngmesh.FaceDescriptors(), start=1) if fd.bcname == TOP]
+        surface = ngmesh.Elements2D().NumPy()
+        tri = surface["nodes"][np.isin(surface["index"], top_index), :3].astype(np.int64) - 1
+        points = np.asarray(ngmesh.Coordinates())
+        edges = np.unique(np.sort(np.vstack([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1), axis=0)
+        samples = np.vstack([points[np.unique(tri)], 0.5 * (points[edges[:, 0]] + points[edges[:, 1]])])
+        samples[:, 2] = 0.0
+        return samples
+
+    def displaced_positions(self, points: np.ndarray) -> np.ndarray:
+        """X + u(X) for the solver's current state (see :func:`displaced_positions`)."""
+        return displaced_positions(self.u, points, self.block_radius)
+
+    def _result(self, s: float, t0: float) -> ContactResult:
+        top = self.mesh.Boundaries(TOP)
+        tol = self.settings.gap_tolerance_mm * MM
+        indicator = ng.IfPos(tol - self._gap, 1.0, 0.0) * self._area_ratio
+        area = ng.Integrate(indicator, self.mesh, ng.BND, order=self._intorder, definedon=top)
+        if area > 0:
+            moment = np.array(ng.Integrate(indicator * self._position, self.mesh, ng.BND, order=self._intorder, definedon=top))
+            centroid = tuple(float(c) for c in moment / area)
+        else:
+            centroid = (math.nan,) * 3
+        samples = self._top_sample_points()
+        centre = self.centre0 + s * self.push
+        gaps = capsule_signed_distance(self.displaced_positions(samples), centre, self.axis, self.radius)
+        vector = self.force_vector()
+        values = [float(np.max(gaps)), area, *vector]
+        if not all(math.isfinite(v) for v in values):
+            raise ContactDivergence("non-finite output (displacement, area or force)")
+        displacement = ng.GridFunction(self.space, name="displacement")
+        displacement.vec.data = self.u.vec
+        return ContactResult(
+            displacement=displacement,
+            block_radius=self.block_radius,
+            push_distance=s,
+            indentation=s * abs(self.push[2]),
+            tip_centre=tuple(float(c) for c in centre),
+            axis=tuple(float(a) for a in self.axis),
+            push_direction=tuple(float(p) for p in self.push),
+            force_vector=tuple(float(f) for f in vector),
+            force=self._controlled_force(vector),
+            contact_area=float(area),
+            contact_centroid=centroid,
+            max_penetration=float(max(0.0, -np.min(gaps))),
+            newton_iterations=self.newton_iterations,
+            load_steps=self.load_steps,
+            converged=True,
+            wall_time_s=time.perf_counter() - t0,
+            ndof=int(sum(self.space.FreeDofs())),
+            history=list(self._history),
+        )
+
+    # ---------------------------------------------------------------- drivers
+    def _ramp_to(self, s: float, tolerance: float | None = None) -> None:
+        """Continuation from the nearest converged state to ``s`` in increments ≤ max_step."""
+        st = self.settings
+        current = min(self._states, key=lambda state: abs(state[0] - s))[0]
+        first = current == 0.0
+        while abs(s - current) > 1e-15:
+            limit = (st.initial_step_mm if first else st.max_step_mm) * MM / abs(self.push[2])
+            current = current + math.copysign(min(limit, abs(s - current)), s - current)
+            first = False
+            self._solve_at(current, tolerance)
+
+    def _solve_to(self, s: float, tolerance: float | None = None) -> float:
+        """Force at push ``s``, ramping in load steps when ``s`` is far from every converged state."""
+        nearest = min(self._states, key=lambda state: abs(state[0] - s))[0]
+        limit = (self.settings.initial_step_mm if nearest == 0.0 else self.settings.max_step_mm) * MM / abs(self.push[2])
+        if abs(s - nearest) > limit:
+            self._ramp_to(s, tolerance)
+            return self._history[-1][1]
+        return self._solve_at(s, tolerance)
+
+    def solve_displacement(self, s: float) -> ContactResult:
+        """Contact state for the catheter pushed by ``s`` [m] from first touch."""
+        t0 = time.perf_counter()
+        self._reset_counters()
+        self._ramp_to(s)
+        return self._result(s, t0)
+
+    def solve_force(self, target: float) -> ContactResult:
+        """Contact state whose controlled force equals ``target`` [N] within ``force_tolerance``."""
+        if not target > 0:
+            raise ValueError("the target force must be positive")
+        st = self.settings
+        t0 = time.perf_counter()
+        self._reset_counters()
+        lo, hi = (0.0, 0.0), None  # (s, F) with F < target, F > target
+        known = sorted(self._history)
+        for s_k, f_k in known:
+            if f_k < target and s_k > lo[0]:
+                lo = (s_k, f_k)
+            if f_k > target and (hi is None or s_k < hi[0]):
+                hi = (s_k, f_k)
+        s = st.initial_step_mm * MM / abs(self.push[2]) if lo[0] == 0.0 else lo[0]
+        if hi is not None and lo[0] > 0.0:
+            s = self._next_push([lo, hi], lo, hi, target)
+        points: list[tuple[float, float]] = []
+        for _ in range(st.max_force_iterations):
+            force = self._solve_to(s, st.trial_newton_tolerance)
+            points.append((s, force))
+            if abs(force - target) <= st.force_tolerance * target:
+                self.newton_iterations += self._newton()  # polish to the final tolerance
+                force = self._controlled_force(self.force_vector())
+                self._states[-1] = (s, self.u.vec.FV().NumPy().copy())
+                self._history[-1] = (s, force)
+                if abs(force - target) <= st.force_tolerance * target:
+                    return self._result(s, t0)
+                points[-1] = (s, force)
+            if force < target:
+                lo = max(lo, (s, force))
+            elif hi is None or s < hi[0]:
+                hi = (s, force)
+            s = self._next_push(points, lo, hi, target)
+        raise ContactDivergence(
+            f"force control did not reach {target / GRAM_FORCE:.3f} g within {st.max_force_iterations} solves; "
+            f"history (s mm, F g): {[(round(a / MM, 4), round(b / GRAM_FORCE, 3)) for a, b in points]}"
+        )
+
+    def _next_push(self, points, lo, hi, target: float) -> float:
+        """Secant on F^{2/3}(s) through the last two solves (or through the origin), clamped to the
+        bracket [lo, hi] (bisection when it leaves it) and to max_step beyond lo."""
+        st = self.settings
+        g = lambda f: max(f, 0.0) ** (2.0 / 3.0)  # noqa: E731
+        step = st.max_step_mm * MM / abs(self.push[2])
+        (s1, f1) = points[-1]
+        s0, f0 = points[-2] if len(points) > 1 else (0.0, 0.0)
+        if g(f1) - g(f0) > 0 and s1 != s0:
+            s = s1 + (g(target) - g(f1)) * (s1 - s0) / (g(f1) - g(f0))
+        elif f1 <= 0:
+            s = s1 + step  # no contact yet
+        else:
+            s = s1 * (target / f1) ** (2.0 / 3.0)
+        if hi is not None:
+            if not lo[0] < s < hi[0]:
+                s = 0.5 * (lo[0] + hi[0])
+        else:
+            s = min(max(s, lo[0] + 0.1 * st.initial_step_mm * MM), lo[0] + step)
+        return s
+
+    def _reset_counters(self) -> None:
+        self.newton_iterations = 0
+        self.load_steps = 0
+
+
+def solver_for(scenario: Scenario, settings: ContactSettings = ContactSettings()) -> ContactSolver:
+    """The contact solver of a scenario (tilt, catheter diameter, tissue thickness, material)."""
+    return ContactSolver(
+        law=CostaLaw.from_config(scenario.mechanics),
+        electrode_radius=scenario.catheter.si("diameter_mm") / 2,
+        signed_angle_deg=scenario.placement.signed_angle_deg,
+        tissue_thickness=scenario.domain.si("tissue_thickness_mm"),
+        domain_radius=scenario.domain.si("radius_mm"),
+        settings=settings,
+    )
+
+
+def solve_contact(scenario: Scenario, settings: ContactSettings = ContactSettings()) -> tuple[ContactSolver, ContactResult]:
+    """Force-controlled contact for ``scenario.placement`` (force in g → N via rfasim.units)."""
+    solver = solver_for(scenario, settings)
+    return solver, solver.solve_force(scenario.placement.si("contact_force_g"))

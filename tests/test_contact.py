@@ -1,0 +1,113 @@
+"""Contact mechanics (the Hertz limit is in test_costa.py): force control at 10/20 g and 0°/60°, penetration, ±θ mirror
+symmetry, monotonicity, and divergence reporting. Coarse meshes (contact_h 0.5 mm, block radius
+10 mm): the numbers at the default resolution are in docs/contact.md."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import ngsolve as ng
+import numpy as np
+import pytest
+
+from rfasim.materials.costa import COEFFICIENT_SETS, CostaLaw
+from rfasim.physics.contact import (
+    GRAM_FORCE,
+    ContactDivergence,
+    ContactSettings,
+    ContactSolver,
+    capsule_signed_distance,
+    solver_for,
+)
+from rfasim.units import to_si
+from tests.conftest import scenario
+
+ng.SetNumThreads(2)
+
+RADIUS = 2.33e-3 / 2  # 7 Fr tip
+THICKNESS = 20e-3
+#: coarse settings for the tests (docs/contact.md: default contact_h 0.25 mm)
+COARSE = ContactSettings(contact_h_mm=0.6, block_radius_mm=10.0)
+
+
+@functools.lru_cache(maxsize=None)
+def solver(signed_angle: float) -> ContactSolver:
+    law = CostaLaw(10.3e3, 500e3, COEFFICIENT_SETS["usyk2002"])
+    return ContactSolver(law, RADIUS, signed_angle, THICKNESS, 40e-3, COARSE)
+
+
+@functools.lru_cache(maxsize=None)
+def result(signed_angle: float, grams: float):
+    return solver(signed_angle).solve_force(grams * GRAM_FORCE)
+
+
+def test_signed_distance_of_the_capsule():
+    centre, axis = np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 1.0])
+    points = np.array([[0, 0, 0], [0, 0, -1], [2, 0, 1], [2, 0, 5], [0, 0, 1], [0.5, 0, 3]], dtype=float)
+    np.testing.assert_allclose(capsule_signed_distance(points, centre, axis, 1.0), [0, 1, 1, 1, -1, -0.5])
+
+
+@pytest.mark.parametrize("angle", [0.0, 60.0])
+@pytest.mark.parametrize("grams", [10.0, 20.0])
+def test_force_target_and_penetration(angle, grams):
+    state = result(angle, grams)
+    print(f"{angle:.0f}° {grams:.0f} g: {state.summary()}")
+    assert state.converged
+    assert state.force_g == pytest.approx(grams, rel=0.01)
+    assert state.max_penetration <= 0.02 * state.indentation
+    # the reaction is the force along the push direction (the catheter axis by default)
+    assert state.force == pytest.approx(float(np.dot(state.force_vector, state.push_direction)))
+    assert state.push_direction == pytest.approx(tuple(-a for a in state.axis))
+
+
+def test_indentation_at_10g_0deg_is_in_the_published_range():
+    """Ijima et al. 2024 (model.md §4): 0.7 ± 0.3 mm at 10 g (porcine tissue)."""
+    state = result(0.0, 10.0)
+    print(f"10 g / 0°: indentation {state.indentation_mm:.3f} mm (published 0.7 ± 0.3 mm), area {state.contact_area_mm2:.3f} mm²")
+    assert 0.4 <= state.indentation_mm <= 1.0
+
+
+@pytest.mark.parametrize("angle", [0.0, 60.0])
+def test_more_force_pushes_deeper_over_a_larger_area(angle):
+    low, high = result(angle, 10.0), result(angle, 20.0)
+    assert high.indentation > low.indentation
+    assert high.contact_area > low.contact_area
+
+
+def test_mirror_symmetry():
+    plus, minus = result(60.0, 10.0), result(-60.0, 10.0)
+    assert minus.indentation == pytest.approx(plus.indentation, rel=0.02)
+    assert minus.contact_area == pytest.approx(plus.contact_area, rel=0.03)
+    assert minus.contact_centroid[0] == pytest.approx(-plus.contact_centroid[0], rel=0.03)
+    assert abs(plus.contact_centroid[1]) < 0.02 * abs(plus.contact_centroid[0])
+    assert abs(plus.contact_centroid[0]) > 0.3e-3  # the tilted patch is off-centre
+
+
+def test_displaced_top_surface():
+    state = result(0.0, 10.0)
+    result(0.0, 20.0)  # a later solve on the same solver must not change the earlier result
+    points = np.array([[0.0, 0.0, 0.0], [8e-3, 0.0, 0.0], [20e-3, 0.0, 0.0]])
+    moved = state.displaced_positions(points)
+    assert moved[0, 2] == pytest.approx(-state.indentation, rel=0.02)  # the point under the tip follows it
+    assert abs(moved[1, 2]) < 0.1 * state.indentation  # far field: ~F(1−ν)/(2πμr), 6 % of δ at 8 mm
+    np.testing.assert_array_equal(moved[2], points[2])  # outside the block: unchanged
+
+
+def test_solver_for_scenario_reads_the_config():
+    sc = scenario(placement={"angle_deg": 30.0, "tilt_direction": "upstream", "contact_force_g": 10.0})
+    s = solver_for(sc, ContactSettings(contact_h_mm=1.0, block_radius_mm=6.0))
+    assert s.radius == pytest.approx(sc.catheter.si("diameter_mm") / 2)
+    assert s.axis[0] == pytest.approx(-math.sin(math.radians(30.0)))
+    assert s.law.stiffness == pytest.approx(10.3e3)
+    assert to_si(10.0, "g") == pytest.approx(10 * GRAM_FORCE)
+
+
+def test_impossible_settings_raise():
+    law = CostaLaw(10.3e3, 500e3, COEFFICIENT_SETS["usyk2002"])
+    one_iteration = ContactSettings(contact_h_mm=1.0, block_radius_mm=6.0, max_newton_iterations=1, max_cutbacks=1)
+    with pytest.raises(ContactDivergence, match="Newton|cutback"):
+        ContactSolver(law, RADIUS, 0.0, THICKNESS, 40e-3, one_iteration).solve_force(10 * GRAM_FORCE)
+    few_solves = ContactSettings(contact_h_mm=1.0, block_radius_mm=6.0, max_force_iterations=2, max_step_mm=0.05)
+    with pytest.raises(ContactDivergence, match="force control"):
+        ContactSolver(law, RADIUS, 0.0, THICKNESS, 40e-3, few_solves).solve_force(20 * GRAM_FORCE)
