@@ -71,3 +71,39 @@ def test_uniform_state_is_steady():
     solver = HeatSolver(mesh, 1, FACES, tissue.heat_capacity, tissue.thermal_conductivity)
     following = solver.step(solver.new_field(37.0), 1.0, 0.0, ng.CF(37.0))
     assert max(abs(v - 37.0) for v in following.vec) < 1e-9
+
+
+def _advected_front(stabilised: bool, h: float = 0.1, dt: float = 0.2, steps: int = 3) -> tuple[float, float]:
+    """Saline-like front: T = 28 enters through x = 0 into a cube at 37 with w = (1, 0.2, 0),
+    advection-dominated (cell Péclet 500, Courant 2, as for the irrigation jets); returns the
+    extreme temperatures over all steps."""
+    mesh = cube_mesh(h)
+    solver = HeatSolver(
+        mesh, 1, "back", lambda T: ng.CF(1.0), lambda T: ng.CF(1e-4), ng.CF((1.0, 0.2, 0.0)), stabilised=stabilised
+    )
+    temperature = solver.new_field(37.0)
+    low, high = 37.0, 37.0
+    for _ in range(steps):
+        temperature = solver.step(temperature, dt, 0.0, ng.CF(28.0))
+        values = temperature.vec.FV().NumPy()
+        low, high = min(low, values.min()), max(high, values.max())
+    return low, high
+
+
+def test_supg_keeps_an_advected_front_free_of_oscillations():
+    jump = 37.0 - 28.0
+    low, high = _advected_front(stabilised=True)
+    assert low > 28.0 - 0.02 * jump and high < 37.0 + 0.02 * jump, (low, high)
+    galerkin_low, galerkin_high = _advected_front(stabilised=False)
+    assert galerkin_low < 28.0 - 0.1 * jump or galerkin_high > 37.0 + 0.1 * jump, (galerkin_low, galerkin_high)
+
+
+def test_supg_is_off_where_diffusion_dominates():
+    """Cell Péclet ≤ 1 → τ = 0: the Galerkin scheme (and the MMS rates above) are untouched."""
+    from rfasim.physics.bioheat import supg_weight
+
+    mesh = cube_mesh(0.5)
+    tau = supg_weight(ng.CF((1.0, 0.0, 0.0)), ng.CF(1.0), ng.CF(10.0), 1.0)
+    assert ng.Integrate(tau, mesh) == 0.0
+    tau = supg_weight(ng.CF((1.0, 0.0, 0.0)), ng.CF(1.0), ng.CF(1e-6), 1e3)
+    assert ng.Integrate(tau, mesh) > 0.0

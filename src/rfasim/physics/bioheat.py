@@ -5,7 +5,19 @@
     k∇T·n = 0 elsewhere (shaft exit).
 
 One step from Tⁿ to Tⁿ⁺¹ with ρc, k evaluated at Tⁿ:
-    ∫ ρc(Tⁿ) (Tⁿ⁺¹ − Tⁿ)/Δt v + ρc(Tⁿ)(w·∇Tⁿ⁺¹) v + k(Tⁿ)∇Tⁿ⁺¹·∇v dx = ∫ q v dx.
+    ∫ ρc(Tⁿ) (Tⁿ⁺¹ − Tⁿ)/Δt v + ρc(Tⁿ)(w·∇Tⁿ⁺¹) v + k(Tⁿ)∇Tⁿ⁺¹·∇v dx
+      + Σ_K ∫_K τ R(Tⁿ⁺¹) (w·∇v) dx = ∫ q v dx,
+with the SUPG term (streamline-upwind Petrov–Galerkin, Brooks & Hughes 1982) on the strong
+residual R(T) = ρc((T − Tⁿ)/Δt + w·∇T) − k ΔT − q (the ΔT part only for order ≥ 2; ∇k·∇T is
+neglected). The weight τ = τ_a / √(1 + (2τ_a/Δt)²), τ_a = h/(2|w|) · max(0, 1 − 1/Pe), with
+the cell Péclet number Pe = ρc|w|h/(2k): zero where diffusion resolves the layers (Pe ≤ 1, so
+the Galerkin scheme and its convergence rates are untouched there), h/(2|w|) in the
+advection-dominated limit, and at most ~Δt/2 for short time steps.
+SUPG alone is not monotone: at the saline inlet it leaves a ~1.4 °C undershoot below 28 °C on the
+coarse mesh, so a lagged crosswind/shock-capturing diffusion β·ξ(Pe)·h·ρc|w·∇Tⁿ|/|∇Tⁿ| is added
+(β = ``shock_capturing``, 0.5; ξ the same Péclet switch, so it is off where Pe ≤ 1). It is lagged
+(Tⁿ), so each step stays linear; it is blind to a front that Tⁿ does not show yet (start the
+irrigation subdomain at the saline temperature).
 """
 
 from __future__ import annotations
@@ -20,6 +32,15 @@ from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus
 PropertyLaw = Callable[[ng.CoefficientFunction], ng.CoefficientFunction]
 
 
+def supg_weight(velocity: ng.CoefficientFunction, rho_c, conductivity, dt: float) -> ng.CoefficientFunction:
+    """τ of the SUPG term [s] (see the module docstring); zero where the velocity vanishes."""
+    h = ng.specialcf.mesh_size
+    speed = ng.sqrt(ng.InnerProduct(velocity, velocity) + 1e-30)
+    peclet = rho_c * speed * h / (2 * conductivity)
+    advective = h / (2 * speed) * ng.IfPos(peclet - 1, 1 - 1 / (peclet + 1e-30), 0.0)
+    return advective / ng.sqrt(1 + (2 * advective / dt) ** 2)
+
+
 class HeatSolver:
     """One implicit time step of the bioheat equation on a fixed mesh."""
 
@@ -31,12 +52,17 @@ class HeatSolver:
         heat_capacity: PropertyLaw,
         conductivity: PropertyLaw,
         velocity: ng.CoefficientFunction | None = None,
+        stabilised: bool = True,
+        shock_capturing: float = 0.5,
     ):
         self.mesh = mesh
         self.space = ng.H1(mesh, order=order, dirichlet=dirichlet)
         self.heat_capacity = heat_capacity
         self.conductivity = conductivity
         self.velocity = velocity
+        self.stabilised = stabilised  # SUPG on the advection (only used with a velocity)
+        #: β of the lagged crosswind/shock-capturing diffusion β·h·ρc|w·∇Tⁿ|/|∇Tⁿ| (0: off)
+        self.shock_capturing = shock_capturing
         self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=velocity is None)
 
     def new_field(self, value: float) -> ng.GridFunction:
@@ -59,11 +85,30 @@ class HeatSolver:
         form = ng.BilinearForm(self.space, symmetric=symmetric)
         dx = ng.dx(bonus_intorder=curved_quadrature_bonus(self.mesh))
         form += (rho_c / dt * u * v + k * ng.grad(u) * ng.grad(v)) * dx
-        if self.velocity is not None:
-            form += rho_c * (self.velocity * ng.grad(u)) * v * dx
-        form.Assemble()
         linear = ng.LinearForm(self.space)
         linear += (rho_c / dt * previous + source) * v * dx
+        if self.velocity is not None:
+            w = self.velocity
+            form += rho_c * (w * ng.grad(u)) * v * dx
+            tau = supg_weight(w, rho_c, k, dt) if self.stabilised else ng.CF(0.0)
+            streamline = w * ng.grad(v)
+            residual = rho_c * (u / dt + w * ng.grad(u))
+            if self.space.globalorder > 1:
+                hesse = u.Operator("hesse")
+                dim = self.mesh.dim
+                residual = residual - k * sum(hesse[i, i] for i in range(dim))
+            form += tau * residual * streamline * dx
+            if self.stabilised and self.shock_capturing > 0:
+                gradient = ng.grad(previous)
+                norm = ng.sqrt(gradient * gradient + 1e-12)
+                h = ng.specialcf.mesh_size
+                speed = ng.sqrt(ng.InnerProduct(w, w) + 1e-30)
+                peclet = rho_c * speed * h / (2 * k)
+                switch = ng.IfPos(peclet - 1, 1 - 1 / (peclet + 1e-30), 0.0)
+                extra = self.shock_capturing * switch * h * rho_c * ng.sqrt((w * gradient) ** 2 + 1e-30) / norm
+                form += extra * ng.grad(u) * ng.grad(v) * dx
+            linear += tau * (rho_c / dt * previous + source) * streamline * dx
+        form.Assemble()
         linear.Assemble()
 
         following = ng.GridFunction(self.space, "temperature")
