@@ -32,12 +32,18 @@ from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus
 PropertyLaw = Callable[[ng.CoefficientFunction], ng.CoefficientFunction]
 
 
-def supg_weight(velocity: ng.CoefficientFunction, rho_c, conductivity, dt: float) -> ng.CoefficientFunction:
-    """τ of the SUPG term [s] (see the module docstring); zero where the velocity vanishes."""
+def _speed_and_peclet_switch(velocity: ng.CoefficientFunction, rho_c, conductivity):
+    """|w| and ξ(Pe) = max(0, 1 − 1/Pe) with the cell Péclet number Pe = ρc|w|h/(2k)."""
     h = ng.specialcf.mesh_size
     speed = ng.sqrt(ng.InnerProduct(velocity, velocity) + 1e-30)
     peclet = rho_c * speed * h / (2 * conductivity)
-    advective = h / (2 * speed) * ng.IfPos(peclet - 1, 1 - 1 / (peclet + 1e-30), 0.0)
+    return speed, ng.IfPos(peclet - 1, 1 - 1 / (peclet + 1e-30), 0.0)
+
+
+def supg_weight(velocity: ng.CoefficientFunction, rho_c, conductivity, dt: float) -> ng.CoefficientFunction:
+    """τ of the SUPG term [s] (see the module docstring); zero where the velocity vanishes."""
+    speed, switch = _speed_and_peclet_switch(velocity, rho_c, conductivity)
+    advective = ng.specialcf.mesh_size / (2 * speed) * switch
     return advective / ng.sqrt(1 + (2 * advective / dt) ** 2)
 
 
@@ -101,10 +107,8 @@ class HeatSolver:
             if self.stabilised and self.shock_capturing > 0:
                 gradient = ng.grad(previous)
                 norm = ng.sqrt(gradient * gradient + 1e-12)
+                _, switch = _speed_and_peclet_switch(w, rho_c, k)
                 h = ng.specialcf.mesh_size
-                speed = ng.sqrt(ng.InnerProduct(w, w) + 1e-30)
-                peclet = rho_c * speed * h / (2 * k)
-                switch = ng.IfPos(peclet - 1, 1 - 1 / (peclet + 1e-30), 0.0)
                 extra = self.shock_capturing * switch * h * rho_c * ng.sqrt((w * gradient) ** 2 + 1e-30) / norm
                 form += extra * ng.grad(u) * ng.grad(v) * dx
             linear += tau * (rho_c / dt * previous + source) * streamline * dx
