@@ -35,7 +35,6 @@ import shutil
 import sys
 import tempfile
 import time
-import tomllib
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,7 +46,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from rfasim.cli_support import Resolution, fail
 from rfasim.config import ConfigError, Scenario, build_scenario, scenario_to_json
-from rfasim.config.loader import first_error_line, merge_tables
+from rfasim.config.loader import first_error_line, merge_tables, read_toml
 from rfasim.report.figures import catheter_mask
 from rfasim.report.writer import current_umask
 
@@ -177,17 +176,7 @@ def study_from_data(data: dict[str, Any], resolution: str | None = None) -> Stud
 
 def load_study(path: Path | None, resolution: str | None = None) -> Study:
     """Read a study TOML (None: the paper's study with the default scenario)."""
-    data: dict[str, Any] = {}
-    if path is not None:
-        try:
-            data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError(f"study file not found: {path}") from None
-        except (OSError, UnicodeDecodeError) as error:
-            raise ConfigError(f"cannot read study file {path}: {error}") from None
-        except tomllib.TOMLDecodeError as error:
-            raise ConfigError(f"{path}: invalid TOML: {error}") from None
-    return study_from_data(data, resolution)
+    return study_from_data(read_toml(path, "study"), resolution)
 
 
 # --------------------------------------------------------------------------- one case (runs on a worker)

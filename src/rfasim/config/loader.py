@@ -53,19 +53,23 @@ def build_scenario(data: dict[str, Any] | None = None, overrides: dict[str, Any]
         raise ConfigError(first_error_line(error)) from None
 
 
+def read_toml(path: Path | None, kind: str = "scenario") -> dict[str, Any]:
+    """The tables of a TOML file (None: empty); every failure is a one-line ConfigError."""
+    if path is None:
+        return {}
+    try:
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{kind} file not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"cannot read {kind} file {path}: {error}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{path}: invalid TOML: {error}") from None
+
+
 def load_scenario(path: Path | None, overrides: dict[str, Any] | None = None) -> Scenario:
     """Read a TOML scenario (None: the defaults) and apply ``overrides``."""
-    data: dict[str, Any] = {}
-    if path is not None:
-        try:
-            data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError(f"scenario file not found: {path}") from None
-        except (OSError, UnicodeDecodeError) as error:
-            raise ConfigError(f"cannot read scenario file {path}: {error}") from None
-        except tomllib.TOMLDecodeError as error:
-            raise ConfigError(f"{path}: invalid TOML: {error}") from None
-    return build_scenario(data, overrides)
+    return build_scenario(read_toml(path), overrides)
 
 
 def scenario_to_json(scenario: Scenario) -> str:
