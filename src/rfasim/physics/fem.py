@@ -16,7 +16,8 @@ class ReusedFactorization:
     """Solves a sequence of systems A_n x = b_n whose matrices change slowly (coefficients lagged
     in temperature): the sparse direct factorization of an earlier A preconditions CG (symmetric)
     or GMRes, and is refreshed whenever the Krylov solver needs more than ``max_iterations``.
-    The first system, and every refresh, is solved directly."""
+    The first system, and every refresh, is solved directly; ``max_iterations = 0`` factorizes
+    every system."""
 
     def __init__(self, freedofs, symmetric: bool, tolerance: float = 1e-11, max_iterations: int = 25):
         self.freedofs = freedofs
@@ -33,7 +34,7 @@ class ReusedFactorization:
 
     def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector) -> ng.BaseVector:
         """x on the free dofs (zero elsewhere) with A x = b there."""
-        if self._factor is not None:
+        if self._factor is not None and self.max_iterations > 0:
             krylov = (CGSolver if self.symmetric else GMResSolver)(
                 mat=matrix, pre=self._factor, tol=self.tolerance, maxiter=self.max_iterations
             )
