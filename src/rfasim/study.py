@@ -47,8 +47,6 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from rfasim.cli_support import Resolution, fail
 from rfasim.config import ConfigError, Scenario, build_scenario, scenario_to_json
 from rfasim.config.loader import first_error_line, merge_tables, read_toml
-from rfasim.report.figures import catheter_mask
-from rfasim.report.writer import current_umask
 
 #: dask event topic on which running cases report their progress
 PROGRESS_TOPIC = "rfasim-study-progress"
@@ -419,6 +417,7 @@ def run_study(study: Study, out: Path, client=None, *, workers: int = 2, schedul
 
 def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
     """``write(tmp)`` then rename onto ``path``: readers see the old file or the new, never half."""
+    from rfasim.report.writer import current_umask  # lazy: keeps CLI start-up free of NGSolve
     handle, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(handle)
     tmp = Path(name)
@@ -502,6 +501,7 @@ def _load_planes(out: Path, rows: list[dict]) -> dict[tuple[float, float], dict[
 
 
 def _decorate(ax, plane: dict[str, np.ndarray], title: str) -> None:
+    from rfasim.report.figures import catheter_mask  # lazy: matplotlib only when drawing
     ax.contourf(plane["x_mm"], plane["z_mm"], catheter_mask(plane).astype(float), levels=[0.5, 1.5], colors=["0.6"])
     ax.axhline(0.0, color="k", lw=0.5, ls="--")
     ax.set_aspect("equal")
@@ -523,6 +523,7 @@ def _save(fig, path: Path) -> None:
 
 def fig1_panel(study: Study, rows: list[dict], planes: dict, path: Path) -> None:
     """Fig. 1: |E| (log scale) in the xz-plane at RF off for each tilt, at 10 g (else the lowest force)."""
+    from rfasim.report.figures import catheter_mask
     import matplotlib
 
     matplotlib.use("Agg")
@@ -557,6 +558,7 @@ def fig1_panel(study: Study, rows: list[dict], planes: dict, path: Path) -> None
 
 def fig3_panel(study: Study, rows: list[dict], planes: dict, path: Path) -> None:
     """Fig. 3: T at RF off with the final lesion (white contour); rows tilts, columns forces."""
+    from rfasim.report.figures import catheter_mask
     import matplotlib
 
     matplotlib.use("Agg")
