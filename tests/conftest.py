@@ -17,8 +17,10 @@ SHORT_PROTOCOL = {"rf_duration_s": 3.0, "relaxation_s": 2.0, "time_step_rf_s": 0
 
 
 def scenario(**sections):
-    """A coarse scenario with the given section overrides."""
-    overrides = {"mesh": {"resolution": "coarse"}}
+    """A coarse scenario with the given section overrides; unless overridden, the catheter is at
+    the prescribed indentation and the blood is still (the contact and flow stages have their
+    own tests, and full-pipeline tests switch them on)."""
+    overrides = {"mesh": {"resolution": "coarse"}, "placement": {"method": "prescribed"}, "flow": {"model": "still"}}
     for name, values in sections.items():
         overrides[name] = overrides.get(name, {}) | values
     return build_scenario(overrides=overrides)

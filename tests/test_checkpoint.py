@@ -26,6 +26,10 @@ time_step_relaxation_s = 1.0
 checkpoint_interval_s = 1.0
 [mesh]
 resolution = "coarse"
+[placement]
+method = "prescribed"
+[flow]
+model = "still"
 """
 LESION_KEYS = ("depth_mm", "width_mm", "volume_mm3", "surface_width_mm", "isotherm50_depth_mm", "isotherm50_width_mm", "isotherm50_volume_mm3", "max_tissue_temperature_c", "thermistor_max_c")
 

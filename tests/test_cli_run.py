@@ -24,13 +24,22 @@ time_step_rf_s = 1.0
 time_step_relaxation_s = 1.0
 [mesh]
 resolution = "coarse"
+[flow]
+steps = 6
+average_steps = 3
+phase_steps = 3
+phase_average_steps = 2
 """
 REQUIRED_KEYS = {
     "depth_mm", "width_mm", "volume_mm3", "surface_width_mm", "isotherm50_depth_mm", "isotherm50_width_mm",
     "isotherm50_volume_mm3", "max_tissue_temperature_c", "max_blood_temperature_c", "thermistor_max_c",
     "initial_impedance_ohm", "max_power_error", "wall_time_s",
 }
-FILES = {"summary.json", "config.json", "timeseries.csv", "rf_off.vtu", "final.vtu", "temperature_lesion.png", "electric_field.png", "timeseries.png"}
+FILES = {"summary.json", "config.json", "timeseries.csv", "rf_off.vtu", "final.vtu", "flow.vtu", "contact.vtu",
+         "temperature_lesion.png", "electric_field.png", "timeseries.png", "contact_patch.png"}
+#: the default run uses contact mechanics and blood flow; the divergence test needs neither
+PRESCRIBED_STILL = SCENARIO.replace("[flow]\n", '[flow]\nmodel = "still"\n') + '[placement]\nmethod = "prescribed"\n'
+
 
 
 @pytest.fixture(scope="module")
@@ -62,6 +71,18 @@ def test_summary_and_config_are_consistent(finished_run):
     assert config.placement.angle_deg == 30 and config.protocol.power_w == 25 and config.protocol.rf_duration_s == 3
 
 
+def test_summary_reports_the_contact_and_flow_stages(finished_run):
+    out, _ = finished_run
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["contact_force_g"] == pytest.approx(10.0, rel=0.01)
+    assert 0.2 < summary["indentation_mm"] < 1.5 and summary["contact_area_mm2"] > 0
+    assert summary["max_penetration_um"] <= 0.02 * summary["indentation_mm"] * 1e3
+    assert summary["newton_iterations"] > 0
+    assert summary["irrigation_flux_ml_min"] == pytest.approx(17.0, rel=0.01)
+    assert summary["flow_reynolds_catheter"] == pytest.approx(1020 * 0.5 * 2.33e-3 / 2.1e-3, rel=1e-6)
+    assert set(summary["flow_phases"]) == {"17_ml_min", "2_ml_min"}
+
+
 def test_timeseries_has_every_step(finished_run):
     out, _ = finished_run
     rows = list(csv.DictReader((out / "timeseries.csv").open()))
@@ -74,7 +95,10 @@ def test_timeseries_has_every_step(finished_run):
 
 def test_vtk_files_carry_the_fields(finished_run):
     out, _ = finished_run
-    for name, expected in (("rf_off.vtu", {"temperature_c", "potential_v", "electric_field_v_per_m", "dead_fraction", "lesion"}), ("final.vtu", {"temperature_c", "dead_fraction", "lesion"})):
+    flow = {f"{q}_irrigation_{rate}_ml_min" for q in ("velocity_m_s", "pressure_pa") for rate in (17, 2)}
+    for name, expected in (("rf_off.vtu", {"temperature_c", "potential_v", "electric_field_v_per_m", "dead_fraction", "lesion"}),
+                           ("final.vtu", {"temperature_c", "dead_fraction", "lesion"}), ("flow.vtu", flow),
+                           ("contact.vtu", {"displacement"})):
         header = (out / name).read_bytes().split(b"<AppendedData")[0].decode()
         assert header.startswith('<?xml version="1.0"?>\n<VTKFile type="UnstructuredGrid"')
         arrays = set(re.findall(r'<DataArray [^>]*Name="([^"]+)"', header))
@@ -84,7 +108,7 @@ def test_vtk_files_carry_the_fields(finished_run):
 def test_diverging_solver_exits_nonzero_and_writes_nothing(tmp_path, monkeypatch):
     monkeypatch.setattr(electrothermal, "joule_heating", lambda sigma, phi: ng.CF(math.nan))
     scenario_file = tmp_path / "short.toml"
-    scenario_file.write_text(SCENARIO)
+    scenario_file.write_text(PRESCRIBED_STILL)
     out = tmp_path / "out"
     result = CliRunner().invoke(app, ["run", str(scenario_file), "--out", str(out)])
     assert result.exit_code == EXIT_SOLVER_FAILURE

@@ -298,6 +298,11 @@ def test_wrong_type_string_for_power():
     assert "'thirty'" in message
 
 
+def test_flow_averaging_window_must_fit_its_steps():
+    assert config_error({"flow": {"steps": 10, "average_steps": 11}}).startswith("flow.average_steps")
+    assert config_error({"flow": {"phase_steps": 4, "phase_average_steps": 0}}).startswith("flow.average_steps")
+
+
 def test_wrong_type_for_a_section():
     assert config_error({"protocol": 30}).startswith("protocol: ")
 
@@ -310,6 +315,12 @@ def test_wrong_type_for_a_section():
         ("protocol", "rf_duration_s", -3.0),
         ("protocol", "relaxation_s", -1.0),
         ("placement", "contact_force_g", -5.0),
+        ("placement", "contact_force_g", 0.0),
+        ("placement", "method", "guess"),
+        ("flow", "model", "potential"),
+        ("flow", "solver", "newton"),
+        ("contact", "push_direction", "sideways"),
+        ("contact", "force_tolerance", 0.02),
         ("placement", "angle_deg", 91.0),
         ("placement", "angle_deg", -1.0),
         ("placement", "angle_deg", float("nan")),

@@ -1,6 +1,7 @@
 """Contact mechanics (the Hertz limit is in test_costa.py): force control at 10/20 g and 0°/60°, penetration, ±θ mirror
-symmetry, monotonicity, and divergence reporting. Coarse meshes (contact_h 0.5 mm, block radius
-10 mm): the numbers at the default resolution are in docs/contact.md."""
+symmetry, monotonicity, bordered vs secant force control, the edge blend of the displaced
+surface, and divergence reporting. Coarse meshes (contact_h 0.6 mm, block radius 10 mm): the
+numbers at the default resolution are in docs/contact.md."""
 
 from __future__ import annotations
 
@@ -17,7 +18,9 @@ from rfasim.physics.contact import (
     ContactDivergence,
     ContactSettings,
     ContactSolver,
+    RIM_FRACTION,
     capsule_signed_distance,
+    edge_weight,
     solver_for,
 )
 from rfasim.units import to_si
@@ -105,9 +108,37 @@ def test_solver_for_scenario_reads_the_config():
 
 def test_impossible_settings_raise():
     law = CostaLaw(10.3e3, 500e3, COEFFICIENT_SETS["usyk2002"])
-    one_iteration = ContactSettings(contact_h_mm=1.0, block_radius_mm=6.0, max_newton_iterations=1, max_cutbacks=1)
+    one_iteration = ContactSettings(contact_h_mm=1.0, block_radius_mm=6.0, max_newton_iterations=1, max_bordered_iterations=1, max_cutbacks=1)
     with pytest.raises(ContactDivergence, match="Newton|cutback"):
         ContactSolver(law, RADIUS, 0.0, THICKNESS, 40e-3, one_iteration).solve_force(10 * GRAM_FORCE)
-    few_solves = ContactSettings(contact_h_mm=1.0, block_radius_mm=6.0, max_force_iterations=2, max_step_mm=0.05)
+    few_solves = ContactSettings(contact_h_mm=1.0, block_radius_mm=6.0, max_force_iterations=2, max_step_mm=0.05, force_control="secant")
     with pytest.raises(ContactDivergence, match="force control"):
         ContactSolver(law, RADIUS, 0.0, THICKNESS, 40e-3, few_solves).solve_force(20 * GRAM_FORCE)
+
+
+def test_bordered_and_secant_force_control_agree():
+    """The bordered Newton (push s as an unknown, the default) and the secant on F^{2/3}(s) find
+    the same state; the bordered one in a single solve with the force at the target to roundoff."""
+    bordered = result(0.0, 10.0)
+    assert bordered.load_steps == 1 and len(bordered.history) == 1
+    assert bordered.force_g == pytest.approx(10.0, rel=1e-5)
+    law = CostaLaw(10.3e3, 500e3, COEFFICIENT_SETS["usyk2002"])
+    secant_settings = ContactSettings(contact_h_mm=0.6, block_radius_mm=10.0, force_control="secant")
+    secant = ContactSolver(law, RADIUS, 0.0, THICKNESS, 40e-3, secant_settings).solve_force(10 * GRAM_FORCE)
+    print(f"bordered: {bordered.newton_iterations} Newton its, secant: {secant.newton_iterations} its / {len(secant.history)} solves")
+    assert secant.force_g == pytest.approx(10.0, rel=0.01)
+    # the secant stops within force_tolerance (0.4 %): δ ∝ F^{2/3} differs by ≤ 0.3 %
+    assert secant.indentation == pytest.approx(bordered.indentation, rel=0.004)
+    assert secant.contact_area == pytest.approx(bordered.contact_area, rel=0.02)
+
+
+def test_displaced_surface_is_blended_to_zero_at_the_block_edge():
+    state = result(0.0, 10.0)
+    rim = RIM_FRACTION * state.block_radius
+    radii = np.linspace(0.5 * rim, 1.2 * state.block_radius, 200)
+    points = np.column_stack([radii, np.zeros_like(radii), np.zeros_like(radii)])
+    uz = state.displaced_positions(points)[:, 2]
+    assert np.all(uz[radii >= rim] == 0.0)  # no step at the edge
+    assert abs(uz[np.argmin(abs(radii - (rim - state.edge_blend)))]) > 0  # full u inside the blend
+    assert np.max(np.abs(np.diff(uz))) < 0.01 * state.indentation  # continuous
+    assert edge_weight(np.array([0.0, rim - state.edge_blend, rim]), state.block_radius, state.edge_blend) == pytest.approx([1, 1, 0])

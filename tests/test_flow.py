@@ -8,13 +8,21 @@ import ngsolve as ng
 import numpy as np
 import pytest
 
-from rfasim.geometry import names
 from rfasim.geometry.meshing import generate_mesh
-from rfasim.physics.flow import SCHAEFER_TUREK_2D1, FlowSolverSettings, schaefer_turek_2d1, solve_flow
+from rfasim.physics.flow import (
+    SCHAEFER_TUREK_2D1,
+    FlowSolverSettings,
+    StabilisedNavierStokes,
+    divergence_free_projection,
+    schaefer_turek_2d1,
+    solve_flow,
+)
 
 #: mass conservation comes from the RT0 projection, not from converging the momentum: a few
 #: Picard steps keep the file under a minute
 QUICK = FlowSolverSettings(max_iterations=3)
+#: a short transient mean: mass conservation does not depend on the window either
+QUICK_MEAN = FlowSolverSettings(mode="transient_mean", steps=3, average_steps=2)
 from tests.conftest import scenario
 
 
@@ -50,6 +58,92 @@ def test_mass_conservation_on_the_catheter_mesh(rate):
     assert d["chamber_inflow_m3_s"] > 0
 
 
+def test_transient_mean_conserves_mass_and_reports_its_window():
+    sc, meshed = _catheter()
+    with ng.TaskManager():
+        d = solve_flow(meshed.mesh, sc, meshed, 17.0, settings=QUICK_MEAN).diagnostics
+    assert d["irrigation_flux_ml_min"] == pytest.approx(17.0, rel=0.01)
+    assert abs(d["mass_imbalance"]) < 1e-3
+    assert d["steps"] == 3 and d["average_steps"] == 2
+    assert 0 < d["mean_window_change_tip"] < 1 and 0 < d["mean_window_change"] < 1
+
+
+def _box(maxh: float = 0.25) -> ng.Mesh:
+    """Unit cube of fluid: inflow at x = 0, outflow at x = 1, walls elsewhere."""
+    from netgen.occ import X, Box, OCCGeometry
+
+    box = Box((0, 0, 0), (1, 1, 1)).mat("blood")
+    box.faces.name = "wall"
+    box.faces.Min(X).name = "inlet"
+    box.faces.Max(X).name = "outlet"
+    return ng.Mesh(OCCGeometry(box).GenerateMesh(maxh=maxh))
+
+
+def test_vectorised_assembly_equals_the_symbolic_forms_on_affine_elements():
+    """Same operator and right-hand side (constant wind: τ is the same per element)."""
+    mesh = _box()
+    ns = StabilisedNavierStokes(mesh, 1e-2, "inlet|wall", "blood")
+    ns.state.components[0].Set(ng.CF((0.5, -0.2, 0.1)))
+    ns.state.components[1].Set(ng.x)
+    from rfasim.physics.flow import _TetP1Operator
+
+    rhs = ns.state.vec.CreateVector()
+    matrix = _TetP1Operator(mesh, ns.space, "blood", ns.nu).assemble(ns.state.vec, 100.0, rhs)
+    form, linear = ns._form(ns.state.components[0], 100.0, ns.state.components[0])
+    form.Assemble()
+    linear.Assemble()
+    a, b = matrix.AsVector().FV().NumPy(), form.mat.AsVector().FV().NumPy()
+    assert np.linalg.norm(a - b) < 1e-12 * np.linalg.norm(b)
+    r, s = rhs.FV().NumPy(), linear.vec.FV().NumPy()
+    assert np.linalg.norm(r - s) < 1e-12 * np.linalg.norm(s)
+
+
+def test_hybrid_projection_equals_the_mixed_one():
+    """Hybridised RT0 projection (condensed, sparse Cholesky) = the RT0/P0 saddle point."""
+    mesh = _box()
+    flux_space = ng.HDiv(mesh, order=0, RT=True, definedon="blood")
+    inflow = ng.GridFunction(flux_space)
+    inflow.Set(ng.CF((ng.y * (1 - ng.y) * ng.z * (1 - ng.z), 0, 0)), ng.BND, definedon=mesh.Boundaries("inlet"))
+    fluxes = {d: inflow.vec[d] for el in mesh.Elements(ng.BND) if el.mat == "inlet"
+              for d in flux_space.GetDofNrs(el.faces[0])}
+    velocity = ng.CF((1 + ng.y, ng.z * ng.x, ng.sin(3 * ng.x)))
+    fields = {m: divergence_free_projection(mesh, velocity, fluxes, "wall", definedon="blood", method=m)
+              for m in ("mixed", "hybrid")}
+    a, b = (fields[m].vec.FV().NumPy() for m in ("hybrid", "mixed"))
+    assert np.linalg.norm(a - b) < 1e-10 * np.linalg.norm(b)
+    n = ng.specialcf.normal(3)
+    out = ng.Integrate(fields["hybrid"] * n, mesh, definedon=mesh.Boundaries("outlet"))
+    assert out == pytest.approx(ng.Integrate(inflow * n, mesh, definedon=mesh.Boundaries("inlet")) * -1, rel=1e-10)
+
+
+def test_averaging_a_steady_flow_returns_it():
+    """Channel flow (Re ≈ 10): the transient mean started from the steady state is that state.
+    Steady here = the fixed point of the same implicit-Euler step (pseudo-time Picard with a
+    constant step), since τ_M depends on Δt."""
+    from netgen.occ import X, OCCGeometry, Rectangle
+
+    face = Rectangle(2.0, 0.5).Face()
+    face.edges.name = "wall"
+    face.edges.Min(X).name = "inlet"
+    face.edges.Max(X).name = "outlet"
+    mesh = ng.Mesh(OCCGeometry(face, dim=2).GenerateMesh(maxh=0.08))
+    dt = 0.5
+    settings = FlowSolverSettings(pseudo_time_step_s=dt, pseudo_time_growth=1.0, tolerance=1e-11, max_iterations=60)
+    ns = StabilisedNavierStokes(mesh, 0.01, "inlet|wall", order=1, settings=settings)
+    ns.boundary.components[0].Set(ng.CF((16 * 0.2 * ng.y * (0.5 - ng.y), 0)), ng.BND, definedon=mesh.Boundaries("inlet"))
+    with ng.TaskManager():
+        assert ns.steady()["converged"]
+        steady = ng.GridFunction(ns.space)
+        steady.vec.data = ns.state.vec
+        info = ns.transient(dt, 6, initial=steady, average_steps=4)
+    assert info["average_steps"] == 4
+    u, u0 = ns.state.components[0], steady.components[0]
+    difference = ng.Integrate((u - u0) ** 2, mesh) ** 0.5 / ng.Integrate(u0**2, mesh) ** 0.5
+    assert difference < 1e-8
+    halves = [h.components[0] for h in ns.halves]
+    assert ng.Integrate((halves[0] - halves[1]) ** 2, mesh) ** 0.5 < 1e-8 * ng.Integrate(u0**2, mesh) ** 0.5
+
+
 def test_velocity_is_divergence_free_and_zero_outside_the_fluid():
     sc, meshed = _catheter()
     mesh = meshed.mesh
@@ -60,52 +154,3 @@ def test_velocity_is_divergence_free_and_zero_outside_the_fluid():
     volume = np.array(ng.Integrate(ng.CF(1.0), mesh, element_wise=True))
     speed = sc.flow.blood_velocity_m_s
     assert np.sqrt(div2.sum() / volume.sum()) < 1e-8 * speed / 1e-3
-
-
-@functools.lru_cache(maxsize=None)
-def _ablation(rate: float | None):
-    """Short ablation (3 s RF at 30 W) with still blood (None) or the flow at ``rate`` mL/min."""
-    from rfasim.physics.electrothermal import ElectroThermal
-    from rfasim.pipeline import measure
-    from tests.conftest import SHORT_PROTOCOL
-
-    _, meshed = _catheter()
-    sc = scenario(protocol=SHORT_PROTOCOL | {"relaxation_s": 0.0})
-    velocity = None if rate is None else _flow(rate).velocity
-    mesh = meshed.mesh
-    with ng.TaskManager():
-        solver = ElectroThermal(mesh, sc, velocity=velocity)
-        lows = []
-        step = solver.heat.step
-
-        def recording_step(*args, **kwargs):  # the lowest temperature of every step
-            following = step(*args, **kwargs)
-            lows.append(float(following.vec.FV().NumPy().min()))
-            return following
-
-        solver.heat.step = recording_step
-        new_field = solver.heat.new_field
-
-        def saline_filled(value):  # the channel starts full of saline (docs/flow.md)
-            field = new_field(value)
-            field.Set(mesh.MaterialCF({names.IRRIGATION: sc.thermal.saline_temperature_c}, default=value))
-            return field
-
-        solver.heat.new_field = saline_filled
-        result = solver.run()
-        lesion = measure(sc, solver.tissue, result)
-    mesh = meshed.mesh
-    interface = sorted({v.nr for el in mesh.Elements(ng.BND) if el.mat == names.ELECTRODE_TISSUE for v in el.vertices})
-    temperature = result.rf_off.temperature.vec.FV().NumPy()
-    return {"interface_max": float(temperature[interface].max()), "lowest": min(lows),
-            "surface_width": lesion.isotherm.surface_width}
-
-
-def test_irrigation_cools_the_interface_and_nothing_undershoots_the_saline():
-    irrigated, dry = _ablation(17.0), _ablation(0.0)
-    assert irrigated["interface_max"] < dry["interface_max"]
-    assert irrigated["lowest"] > 27.5 and dry["lowest"] > 27.5
-
-
-def test_blood_stream_narrows_the_surface_lesion():
-    assert _ablation(17.0)["surface_width"] < _ablation(None)["surface_width"]

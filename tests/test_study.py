@@ -43,6 +43,10 @@ resolution = "coarse"
 radius_mm = 10.5
 [base.catheter]
 electrode_length_mm = 12.0
+[base.placement]
+method = "prescribed"
+[base.flow]
+model = "still"
 """
 
 
@@ -194,7 +198,8 @@ def test_case_key_is_the_resolved_config(killed_study):
     assert len({c.key for c in study.cases}) == 3
     same = study_from_data({"study": {"forces_g": [10.0], "angles_deg": [30]}, "base": {
         "protocol": {"rf_duration_s": 2, "relaxation_s": 1, "time_step_rf_s": 1, "time_step_relaxation_s": 1},
-        "mesh": {"resolution": "medium"}, "domain": {"radius_mm": 10.5}, "catheter": {"electrode_length_mm": 12}}},
+        "mesh": {"resolution": "medium"}, "domain": {"radius_mm": 10.5}, "catheter": {"electrode_length_mm": 12},
+        "placement": {"method": "prescribed"}, "flow": {"model": "still"}}},
         resolution="coarse")
     assert same.cases[0].key == study.cases[1].key  # the key depends on the config, not on how it was written
 

@@ -90,13 +90,7 @@ def run(
         shutil.rmtree(restart, ignore_errors=True)
         restart.mkdir(parents=True)
         (restart / "config.json").write_text(scenario_to_json(scenario))
-    console.print(
-        "[yellow]note:[/] contact mechanics and blood flow are not implemented yet: the catheter sits at "
-        f"indentation {scenario.placement.indentation_mm} mm (force {scenario.placement.contact_force_g} g is recorded only) "
-        "and the blood is still."
-    )
-    from rfasim.physics.electrothermal import SolverDivergence
-    from rfasim.pipeline import run_scenario
+    from rfasim.pipeline import STAGE_FAILURES, run_scenario
     from rfasim.report.summary import human_summary
     from rfasim.report.writer import write_run
 
@@ -104,7 +98,12 @@ def run(
         TextColumn("[progress.description]{task.description}"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.0f} s simulated"),
         TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False,
     ) as progress:
-        task = progress.add_task("meshing + setup", total=scenario.protocol.rf_duration_s + scenario.protocol.relaxation_s)
+        task = progress.add_task("starting", total=scenario.protocol.rf_duration_s + scenario.protocol.relaxation_s)
+
+        def on_stage(name: str) -> None:
+            progress.update(task, description=name)
+            if not console.is_terminal:
+                print(f"rfasim: stage {name}", file=sys.stderr, flush=True)
 
         reported = [0.0]
 
@@ -115,8 +114,9 @@ def run(
                 print(f"rfasim: simulated {t:.1f}/{t_end:.0f} s", file=sys.stderr, flush=True)
 
         try:
-            result = run_scenario(scenario, on_step, threads=threads, checkpoint_folder=restart, resume=resume is not None)
-        except SolverDivergence as error:
+            result = run_scenario(scenario, on_step, threads=threads, checkpoint_folder=restart, resume=resume is not None,
+                                  on_stage=on_stage)
+        except STAGE_FAILURES as error:
             shutil.rmtree(restart, ignore_errors=True)
             fail(f"solver diverged, no lesion reported: {error}", EXIT_SOLVER_FAILURE)
     data = write_run(result, out)

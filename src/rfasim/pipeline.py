@@ -1,8 +1,11 @@
-"""The pipeline, stage by stage: scenario → mesh → (flow) → electro-thermal + cell death → lesion.
+"""The pipeline, stage by stage:
+
+    scenario → contact mechanics → mesh of the deformed configuration → blood flow (per
+    irrigation phase) → electro-thermal + cell death → lesion (in reference coordinates).
 
 Each stage takes and returns plain artefacts; this module only wires them together and times
-them. Contact mechanics and blood flow plug in here when they land: until then the catheter is
-placed at a prescribed indentation and the blood is still (velocity zero).
+them. ``placement.method = "prescribed"`` replaces the first two stages by the catheter cut into
+undeformed tissue at ``placement.indentation_mm``; ``flow.model = "still"`` skips the flow.
 """
 
 from __future__ import annotations
@@ -17,11 +20,17 @@ import ngsolve as ng
 import numpy as np
 
 from rfasim.config.schema import Scenario
-from rfasim.geometry.meshing import generate_mesh
+from rfasim.geometry.deformed import DeformedDomain, DeformedMeshError, deformed_mesh
+from rfasim.geometry.meshing import RESOLUTIONS, MeshedDomain, generate_mesh
 from rfasim.geometry.tissue import TissueTopology
 from rfasim.lesion import LesionMetrics, measure_lesion
 from rfasim.physics.checkpoint import CheckpointStore, mesh_fingerprint
-from rfasim.physics.electrothermal import ElectroThermal, ElectroThermalResult
+from rfasim.physics.contact import ContactDivergence, ContactResult, ContactSettings, solve_contact
+from rfasim.physics.electrothermal import ElectroThermal, ElectroThermalResult, SolverDivergence, protocol_steps
+from rfasim.physics.flow import FlowField, FlowSolverSettings, irrigation_rate_ml_min, solve_flow
+
+#: what a stage raises when it cannot deliver a converged, finite state (the CLI exits 3)
+STAGE_FAILURES = (SolverDivergence, ContactDivergence, DeformedMeshError)
 
 
 @dataclass(frozen=True)
@@ -37,8 +46,11 @@ class StageLog:
     """Wall time [s] and process peak resident memory [MiB] after each stage."""
 
     rows: list[dict[str, float | str]] = field(default_factory=list)
+    on_start: Callable[[str], None] | None = None  # told the name of each stage as it starts
 
     def timed(self, name: str, work: Callable[[], object]) -> object:
+        if self.on_start is not None:
+            self.on_start(name)
         start = time.perf_counter()
         value = work()
         peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -66,33 +78,102 @@ def measure(scenario: Scenario, tissue: TissueTopology, result: ElectroThermalRe
     )
 
 
+def contact_settings(scenario: Scenario) -> ContactSettings:
+    """The contact stage's settings: the scenario's [contact] section, the resolution's patch h."""
+    c = scenario.contact
+    return ContactSettings(
+        push_direction=c.push_direction, force_component=c.force_component, block_radius_mm=c.block_radius_mm,
+        contact_h_mm=RESOLUTIONS[scenario.mesh.resolution].contact_h_mm, penalty_factor=c.penalty_factor,
+        force_tolerance=c.force_tolerance,
+    )
+
+
+def irrigation_phases(scenario: Scenario) -> list[float]:
+    """The distinct irrigation rates [mL/min] of the protocol, in order of appearance."""
+    rates: list[float] = []
+    for step in protocol_steps(scenario):
+        rate = irrigation_rate_ml_min(scenario, step.t_end - step.dt / 2)
+        if rate not in rates:
+            rates.append(rate)
+    return rates
+
+
+def flow_settings(scenario: Scenario, later_phase: bool) -> FlowSolverSettings:
+    """The flow solver settings of the scenario's [flow] section; a later irrigation phase starts
+    from the previous phase's mean and runs the shorter ``phase_steps`` window."""
+    f = scenario.flow
+    steps, average = (f.phase_steps, f.phase_average_steps) if later_phase else (f.steps, f.average_steps)
+    return FlowSolverSettings(mode=f.solver, time_step_s=f.time_step_s, steps=steps, average_steps=average)
+
+
+def solve_flow_phases(scenario: Scenario, meshed: MeshedDomain) -> dict[float, FlowField]:
+    """One flow field per irrigation phase, each started from the previous phase's field."""
+    fields: dict[float, FlowField] = {}
+    previous = None
+    for rate in irrigation_phases(scenario):
+        try:
+            settings = flow_settings(scenario, later_phase=previous is not None)
+            previous = solve_flow(meshed.mesh, scenario, meshed, rate, settings, initial=previous)
+            if not previous.diagnostics["converged"]:
+                raise SolverDivergence(
+                    f"steady flow at {rate:g} mL/min did not converge (relative change "
+                    f"{previous.diagnostics['final_change']:.1e} after {settings.max_iterations} iterations); "
+                    "flow.solver = \"transient_mean\" is the default for this reason (docs/flow.md)"
+                )
+        except FloatingPointError as error:
+            raise SolverDivergence(f"flow at {rate:g} mL/min: {error}") from None
+        fields[rate] = previous
+    return fields
+
+
 @dataclass
 class RunResult:
     scenario: Scenario
-    mesh: ng.Mesh
-    indentation: float  # applied [m]
+    meshed: MeshedDomain  # the mesh the fields live on (moved onto the deformed tissue with mechanics)
     solver: ElectroThermal
     electrothermal: ElectroThermalResult
     lesion: LesionReport
     stages: StageLog
     wall_time_s: float
+    contact: ContactResult | None = None
+    deformed: DeformedDomain | None = None
+    flow: dict[float, FlowField] = field(default_factory=dict)
+
+    @property
+    def mesh(self) -> ng.Mesh:
+        return self.meshed.mesh
+
+    @property
+    def indentation(self) -> float:
+        """Depth of the catheter's lowest point below the undeformed tissue surface [m]."""
+        return self.meshed.indentation
 
 
 def run_scenario(
     scenario: Scenario, on_step: Callable[[float, float], None] | None = None, threads: int = 2,
-    checkpoint_folder: Path | None = None, resume: bool = False,
+    checkpoint_folder: Path | None = None, resume: bool = False, on_stage: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Run every stage for ``scenario``; raises SolverDivergence rather than return a bad lesion.
 
     With ``checkpoint_folder`` the electro-thermal loop saves its state there every
-    ``protocol.checkpoint_interval_s``; with ``resume`` it continues from the saved state."""
+    ``protocol.checkpoint_interval_s``; with ``resume`` it continues from the saved state
+    (the stages before it are recomputed: they are deterministic). ``on_stage`` is told the
+    name of each stage as it starts."""
     start = time.perf_counter()
-    log = StageLog()
+    log = StageLog(on_start=on_stage)
     ng.SetNumThreads(threads)
     with ng.TaskManager():
-        meshed = log.timed("geometry+mesh", lambda: generate_mesh(scenario))
+        contact = deformed = None
+        if scenario.placement.method == "mechanics":
+            _, contact = log.timed("contact", lambda: solve_contact(scenario, contact_settings(scenario)))
+            deformed = log.timed("deformed mesh", lambda: deformed_mesh(scenario, contact))
+            meshed = deformed.meshed
+        else:
+            meshed = log.timed("geometry+mesh", lambda: generate_mesh(scenario))
         mesh = meshed.mesh
-        solver = log.timed("setup", lambda: ElectroThermal(mesh, scenario, velocity=None))
+        flow = log.timed("flow", lambda: solve_flow_phases(scenario, meshed)) if scenario.flow.model == "navier_stokes" else {}
+        reference = None if deformed is None else deformed.reference_points
+        solver = log.timed("setup", lambda: ElectroThermal(mesh, scenario, flow, reference))
         store = None
         if checkpoint_folder is not None:
             fingerprint = mesh_fingerprint(np.asarray(mesh.ngmesh.Coordinates()), mesh.ne)
@@ -100,4 +181,4 @@ def run_scenario(
         state = store.load() if resume and store is not None else None
         result = log.timed("electro-thermal", lambda: solver.run(on_step, store, state))
         lesion = log.timed("lesion", lambda: measure(scenario, solver.tissue, result))
-    return RunResult(scenario, mesh, meshed.indentation, solver, result, lesion, log, time.perf_counter() - start)
+    return RunResult(scenario, meshed, solver, result, lesion, log, time.perf_counter() - start, contact, deformed, flow)

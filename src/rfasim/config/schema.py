@@ -88,14 +88,18 @@ class CatheterConfig(Section):
 class PlacementConfig(Section):
     """How the catheter meets the tissue."""
 
+    method: Literal["mechanics", "prescribed"] = option(
+        "mechanics", "mechanics: push the catheter to contact_force_g (contact stage, paper §2.2); "
+        "prescribed: place it at indentation_mm, the tissue cut by the catheter, not deformed (tests, comparisons)"
+    )
     angle_deg: float = quantity(0.0, "deg", "paper §2.6", "tilt of the catheter axis from the vertical", ge=0, le=90)
     tilt_direction: Literal["downstream", "upstream"] = option(
         "downstream", "the shaft leans towards +x (downstream of the blood flow) or −x"
     )
-    contact_force_g: float = quantity(10.0, "g", "paper §2.6", "contact force (used by contact mechanics)", ge=0)
+    contact_force_g: float = quantity(10.0, "g", "paper §2.6", "contact force (method = mechanics)", gt=0)
     indentation_mm: float = quantity(
         0.7, "mm", "lit (Ijima et al. MBEC 2024: 0.7 ± 0.3 mm at 10 g)",
-        "prescribed depth of the electrode tip below the undeformed tissue surface", ge=0,
+        "depth of the electrode tip below the undeformed tissue surface (method = prescribed)", ge=0,
     )
 
     @property
@@ -179,17 +183,40 @@ class ThermalConfig(Section):
 
     body_temperature_c: float = quantity(37.0, "degC", "paper §2.4", "T_b: initial temperature and outer boundaries")
     saline_temperature_c: float = quantity(28.0, "degC", "paper §2.3 (ref. [4])", "temperature of the irrigation saline")
+    shock_capturing: float = quantity(
+        0.5, "1", "choose (no undershoot below the saline temperature, docs/flow.md)",
+        "β of the lagged shock-capturing diffusion of the advected heat", ge=0,
+    )
 
 
 class FlowConfig(Section):
-    """Blood and saline flow (used by the blood-flow stage; velocity is zero until it lands)."""
+    """Blood and saline flow (paper §2.3, §2.6)."""
 
+    model: Literal["navier_stokes", "still"] = option(
+        "navier_stokes", "navier_stokes: blood flow and irrigation advect heat (flow stage); still: no flow (comparisons)"
+    )
     blood_velocity_m_s: float = quantity(0.5, "m/s", "paper §2.6", "inflow velocity along +x", ge=0)
     dynamic_viscosity: float = quantity(2.1e-3, "Pa*s", "lit (Berjano-group models, model.md §3)", "blood viscosity μ", gt=0)
     density: float = quantity(1020.0, "kg/m^3", "paper Table 1", "fluid density", gt=0)
     irrigation_rf_ml_min: float = quantity(17.0, "mL/min", "paper §2.6", "saline flow while RF is on", ge=0)
     irrigation_standby_ml_min: float = quantity(2.0, "mL/min", "paper §2.6", "saline flow early in relaxation", ge=0)
     standby_duration_s: float = quantity(30.0, "s", "paper §2.6", "duration of standby irrigation after RF off", ge=0)
+    solver: Literal["transient_mean", "steady"] = option(
+        "transient_mean", "transient_mean: mean of implicit-Euler steps (no steady state exists at Re ≈ 570); "
+        "steady: Picard iterations (docs/flow.md, 'Steady or transient')"
+    )
+    time_step_s: float = quantity(2e-3, "s", "choose (window study, docs/flow.md)", "time step of the transient flow", gt=0)
+    steps: int = option(40, "transient steps of the first irrigation phase (development + averaging)")
+    average_steps: int = option(20, "the last this many steps are averaged")
+    phase_steps: int = option(12, "transient steps of a later phase, started from the previous phase's mean (docs/flow.md)")
+    phase_average_steps: int = option(6, "the last this many of them are averaged")
+
+    @model_validator(mode="after")
+    def _windows(self) -> "FlowConfig":
+        for steps, average in ((self.steps, self.average_steps), (self.phase_steps, self.phase_average_steps)):
+            if not 1 <= average <= steps:
+                raise ValueError("flow.average_steps (phase_average_steps) must lie between 1 and steps (phase_steps)")
+        return self
 
 
 class MechanicsConfig(Section):
@@ -200,6 +227,20 @@ class MechanicsConfig(Section):
     coefficient_set: Literal["usyk2000", "usyk2002", "costa2001"] = option(
         "usyk2002", "b-coefficients of Q (model.md §4)", source="lit"
     )
+
+
+class ContactConfig(Section):
+    """Modelling and numerical choices of the contact stage (docs/contact.md)."""
+
+    push_direction: Literal["axis", "vertical"] = option(
+        "axis", "the catheter is pushed along its axis (towards the tip) or straight down"
+    )
+    force_component: Literal["push", "vertical", "magnitude"] = option(
+        "push", "which component of the contact reaction equals contact_force_g (docs/contact.md)"
+    )
+    block_radius_mm: float = quantity(15.0, "mm", "choose (block-size study, docs/contact.md)", "radius of the solved tissue block", gt=0)
+    penalty_factor: float = quantity(100.0, "1", "choose (penetration ≤ 1 % of δ, docs/contact.md)", "penalty ε = factor · C·max(b) / h", gt=0)
+    force_tolerance: float = quantity(0.004, "1", "choose (acceptance: 1 %)", "relative tolerance on the contact force", gt=0, lt=0.01)
 
 
 class ProtocolConfig(Section):
@@ -286,6 +327,7 @@ class Scenario(Section):
     thermal: ThermalConfig = Field(default_factory=ThermalConfig)
     flow: FlowConfig = Field(default_factory=FlowConfig)
     mechanics: MechanicsConfig = Field(default_factory=MechanicsConfig)
+    contact: ContactConfig = Field(default_factory=ContactConfig)
     protocol: ProtocolConfig = Field(default_factory=ProtocolConfig)
     cell_death: CellDeathConfig = Field(default_factory=CellDeathConfig)
     lesion: LesionConfig = Field(default_factory=LesionConfig)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 from netgen.occ import Axis, Box, Cylinder, Pnt, Sphere, TopoDS_Shape, Vec, Y, Z
 
 from rfasim.config.schema import CatheterConfig, PlacementConfig
@@ -70,3 +71,14 @@ def build_catheter(catheter: CatheterConfig, placement: PlacementConfig, shaft_l
         tip_centre=(0.0, 0.0, radius - depth),
         axis=(math.sin(theta), 0.0, math.cos(theta)),
     )
+
+
+def pore_outlets(catheter: CatheterConfig, tip_centre, axis) -> np.ndarray:
+    """Centres (n, 3) [m] of the pore outlets on the electrode surface of a catheter placed with
+    ``tip_centre`` and ``axis`` (tilted in the xz-plane, as :func:`build_catheter` places it)."""
+    radius = catheter.si("diameter_mm") / 2
+    a = np.asarray(axis, dtype=float)
+    across = np.array([a[2], 0.0, -a[0]])  # the local x axis after the tilt about y
+    phi = 2 * np.pi * np.arange(catheter.pore_count) / catheter.pore_count
+    directions = np.cos(phi)[:, None] * across + np.sin(phi)[:, None] * np.array([0.0, 1.0, 0.0])
+    return np.asarray(tip_centre) + (catheter.si("pore_height_mm") - radius) * a + radius * directions

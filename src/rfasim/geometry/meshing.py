@@ -27,12 +27,13 @@ class Resolution:
     zone_radius_mm: float  # radius of the lesion zone (ball around the tip)
     max_h_mm: float  # far field
     grading: float  # netgen's growth limit of neighbouring elements
+    contact_h_mm: float  # mesh size of the contact-mechanics block on the contact patch
 
 
 RESOLUTIONS: dict[str, Resolution] = {
-    "coarse": Resolution(electrode_h_mm=0.5, zone_h_mm=1.0, zone_radius_mm=7.0, max_h_mm=10.0, grading=0.4),
-    "medium": Resolution(electrode_h_mm=0.3, zone_h_mm=0.6, zone_radius_mm=8.0, max_h_mm=8.0, grading=0.3),
-    "fine": Resolution(electrode_h_mm=0.2, zone_h_mm=0.4, zone_radius_mm=9.0, max_h_mm=6.0, grading=0.3),
+    "coarse": Resolution(electrode_h_mm=0.5, zone_h_mm=1.0, zone_radius_mm=7.0, max_h_mm=10.0, grading=0.4, contact_h_mm=0.6),
+    "medium": Resolution(electrode_h_mm=0.3, zone_h_mm=0.6, zone_radius_mm=8.0, max_h_mm=8.0, grading=0.3, contact_h_mm=0.25),
+    "fine": Resolution(electrode_h_mm=0.2, zone_h_mm=0.4, zone_radius_mm=9.0, max_h_mm=6.0, grading=0.3, contact_h_mm=0.15),
 }
 
 
@@ -93,11 +94,12 @@ class MeshedDomain:
     axis: tuple[float, float, float]  # unit vector along the catheter, from the tip up the shaft
 
 
-def generate_mesh(scenario: Scenario) -> MeshedDomain:
+def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
     """Mesh of the whole domain for the scenario's placement and resolution, curved to
-    ``mesh.geometry_order``, with named subdomains and boundaries."""
+    ``mesh.geometry_order``, with named subdomains and boundaries (blood–tissue plane at
+    ``surface_z`` [m], see domain.layers)."""
     resolution = RESOLUTIONS[scenario.mesh.resolution]
-    shape, catheter, indentation = assemble(scenario)
+    shape, catheter, indentation = assemble(scenario, surface_z)
     mm = 1e-3
     for solid in shape.solids:
         if solid.name in (names.ELECTRODE, names.IRRIGATION, names.THERMISTOR):
@@ -115,3 +117,14 @@ def mesh_statistics(mesh: ng.Mesh) -> dict[str, int]:
     """Element and vertex counts (for logs and benchmarks)."""
     return {"elements": mesh.ne, "vertices": mesh.nv}
 
+
+
+def vertex_positions(mesh: ng.Mesh) -> np.ndarray:
+    """Vertex coordinates (nv, 3) [m] of ``mesh``, moved by its deformation if it has one
+    (``Mesh.SetDeformation``, see rfasim.geometry.deformed)."""
+    points = np.array(mesh.ngmesh.Coordinates(), dtype=float)
+    deformation = mesh.deformation
+    if deformation is not None:
+        for c, component in enumerate(deformation.components):
+            points[:, c] += component.vec.FV().NumPy()[: mesh.nv]  # vertex dofs come first
+    return points

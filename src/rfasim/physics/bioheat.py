@@ -90,12 +90,11 @@ class HeatSolver:
         symmetric = self.velocity is None
         form = ng.BilinearForm(self.space, symmetric=symmetric)
         dx = ng.dx(bonus_intorder=curved_quadrature_bonus(self.mesh))
-        form += (rho_c / dt * u * v + k * ng.grad(u) * ng.grad(v)) * dx
-        linear = ng.LinearForm(self.space)
-        linear += (rho_c / dt * previous + source) * v * dx
+        bilinear = rho_c / dt * u * v + k * ng.grad(u) * ng.grad(v)
+        load = (rho_c / dt * previous + source) * v
         if self.velocity is not None:
             w = self.velocity
-            form += rho_c * (w * ng.grad(u)) * v * dx
+            bilinear += rho_c * (w * ng.grad(u)) * v
             tau = supg_weight(w, rho_c, k, dt) if self.stabilised else ng.CF(0.0)
             streamline = w * ng.grad(v)
             residual = rho_c * (u / dt + w * ng.grad(u))
@@ -103,15 +102,18 @@ class HeatSolver:
                 hesse = u.Operator("hesse")
                 dim = self.mesh.dim
                 residual = residual - k * sum(hesse[i, i] for i in range(dim))
-            form += tau * residual * streamline * dx
+            bilinear += tau * residual * streamline
             if self.stabilised and self.shock_capturing > 0:
                 gradient = ng.grad(previous)
                 norm = ng.sqrt(gradient * gradient + 1e-12)
                 _, switch = _speed_and_peclet_switch(w, rho_c, k)
                 h = ng.specialcf.mesh_size
                 extra = self.shock_capturing * switch * h * rho_c * ng.sqrt((w * gradient) ** 2 + 1e-30) / norm
-                form += extra * ng.grad(u) * ng.grad(v) * dx
-            linear += tau * (rho_c / dt * previous + source) * streamline * dx
+                bilinear += extra * ng.grad(u) * ng.grad(v)
+            load += tau * (rho_c / dt * previous + source) * streamline
+        form += bilinear.Compile() * dx
+        linear = ng.LinearForm(self.space)
+        linear += load.Compile() * dx
         form.Assemble()
         linear.Assemble()
 

@@ -74,6 +74,10 @@ class ContactSettings:
     #: penalty ε = penalty_factor · μ_ref / h_contact with μ_ref = C·max(b) (the stiffest
     #: small-strain shear modulus)
     penalty_factor: float = 100.0
+    #: force control: "bordered" (the push is a Newton unknown, one solve, docs/contact.md) or
+    #: "secant" (a secant on F^{2/3}(s), one Newton solve per trial push); "bordered" applies
+    #: to the force along the push direction and falls back to the secant when it fails
+    force_control: Literal["bordered", "secant"] = "bordered"
     #: relative tolerance on the force target
     force_tolerance: float = 0.004
     max_force_iterations: int = 20
@@ -84,6 +88,9 @@ class ContactSettings:
     #: step halvings allowed after a failed Newton solve (per load step)
     max_cutbacks: int = 5
     max_newton_iterations: int = 25
+    #: Newton iterations of the bordered force control (one solve from u = 0 replaces the load
+    #: steps: a cold 20 g / 0° start at the default mesh needs ~27)
+    max_bordered_iterations: int = 50
     #: Newton stops when the sup-norm of the increment is below this fraction of the tip radius
     newton_tolerance: float = 1e-6
     #: looser tolerance for the trial solves of the force control; a solve that meets the force
@@ -97,8 +104,11 @@ class ContactSettings:
     #: semi-definite; the residual and the line-search energy stay exact)
     contact_hessian: Literal["gauss_newton", "exact"] = "gauss_newton"
     #: switch to the exact Hessian (quadratic convergence) once a full Newton step is below this
-    #: fraction of the tip radius
-    exact_hessian_below: float = 1e-3
+    #: fraction of the tip radius (5e-2, was 1e-3: the dropped curvature term, pressure/R ≈ 3e7 Pa/m, is
+    #: comparable to the tangential stiffness μ/h of the surface, so the Gauss–Newton iteration
+    #: converges only linearly (rate 0.75 at 60°, where the tissue slides along the tilted tip);
+    #: coarse 10 g / 60°: 25+ iterations at 1e-3, 20 at 1e-2, 15 at 5e-2)
+    exact_hessian_below: float = 5e-2
     #: precondition CG with the factorization of an earlier Newton matrix, refactor when CG needs
     #: more than 25 iterations (rfasim.physics.fem.ReusedFactorization)
     reuse_factorization: bool = False
@@ -107,6 +117,9 @@ class ContactSettings:
     #: need not be positive definite)
     inverse: str = "sparsecholesky"
     fallback_inverse: str = "umfpack"
+    #: displaced_positions blends u to zero over this width [mm] inside the block edge (the far
+    #: field is ~2 % of δ at 15 mm: without the blend the deformed surface has a step there)
+    edge_blend_mm: float = 3.0
     #: a tissue point is "in contact" where its gap is at most this [mm] (deformed configuration)
     gap_tolerance_mm: float = 1e-3
     #: extra quadrature order on the contact surface (the penalty integrand has a kink)
@@ -135,6 +148,9 @@ class ContactResult:
     wall_time_s: float
     ndof: int
     history: list[tuple[float, float]] = field(default_factory=list)  # (s [m], force [N]) of every solve
+    electrode_radius: float = math.nan  # r of the capsule [m]
+    law: CostaLaw | None = None  # the tissue law solved with (stress output)
+    edge_blend: float = 0.0  # displaced_positions blends u to 0 over this width inside the block edge [m]
 
     @property
     def force_g(self) -> float:
@@ -154,7 +170,7 @@ class ContactResult:
 
     def displaced_positions(self, points: np.ndarray) -> np.ndarray:
         """Deformed position X + u(X) of reference points (n, 3) of the tissue top [m]."""
-        return displaced_positions(self.displacement, points, self.block_radius)
+        return displaced_positions(self.displacement, points, self.block_radius, self.edge_blend)
 
     def summary(self) -> dict[str, float]:
         return {
@@ -170,19 +186,35 @@ class ContactResult:
         }
 
 
-def displaced_positions(displacement: ng.GridFunction, points: np.ndarray, block_radius: float) -> np.ndarray:
-    """X + u(X) for reference points (n, 3) of the tissue top [m]. Points outside the block
-    radius are returned unchanged (the displacement is negligible there, docs/contact.md);
-    z is clamped to the block (≤ 0) so points on the top surface are found."""
+#: the block's faceted rim lies inside the circle: u is used within this fraction of the radius
+RIM_FRACTION = 0.97
+
+
+def edge_weight(radial: np.ndarray, block_radius: float, edge_blend: float) -> np.ndarray:
+    """Weight of u at the radial distance ``radial``: 1 up to ``RIM_FRACTION·R − edge_blend``,
+    a C¹ smoothstep down to 0 at ``RIM_FRACTION·R``, 0 beyond (no step at the block edge)."""
+    rim = RIM_FRACTION * block_radius
+    if edge_blend <= 0:
+        return (radial < rim).astype(float)
+    t = np.clip((radial - (rim - edge_blend)) / edge_blend, 0.0, 1.0)
+    return 1.0 - t * t * (3.0 - 2.0 * t)
+
+
+def displaced_positions(displacement: ng.GridFunction, points: np.ndarray, block_radius: float, edge_blend: float = 0.0) -> np.ndarray:
+    """X + w(r) u(X) for reference points (n, 3) of the tissue top [m], w = :func:`edge_weight`:
+    u is blended to zero over ``edge_blend`` inside the block edge, and points outside the block
+    are returned unchanged (u is ~2 % of δ there, docs/contact.md); z is clamped to the block
+    (≤ 0) so points on the top surface are found."""
     points = np.asarray(points, dtype=float)
     out = points.copy()
-    inside = np.hypot(points[:, 0], points[:, 1]) < block_radius * (1 - 1e-9)
+    weight = edge_weight(np.hypot(points[:, 0], points[:, 1]), block_radius, edge_blend)
+    inside = weight > 0
     if inside.any():
         mesh = displacement.space.mesh
         p = points[inside]
         z = np.minimum(p[:, 2], 0.0) - 1e-12
-        values = displacement(mesh(p[:, 0], p[:, 1], z))
-        out[inside] = p + np.asarray(values).reshape(-1, 3)
+        values = np.asarray(displacement(mesh(p[:, 0], p[:, 1], z))).reshape(-1, 3)
+        out[inside] = p + weight[inside, None] * values
     return out
 
 
@@ -283,7 +315,10 @@ class ContactSolver:
         self.penalty = settings.penalty_factor * mu_ref / (settings.contact_h_mm * MM)
 
         w = self.space.TrialFunction()
-        top = ng.ds(TOP, bonus_intorder=settings.contact_bonus_intorder)
+        # one quadrature rule for every contact-surface integral of the solver (energy, residual,
+        # Hessian, force, coupling of the bordered Newton): the force is then exactly ∂Π/∂s
+        self._top_order = 2 * settings.order + settings.contact_bonus_intorder
+        top = ng.ds(TOP, intrules={ng.TRIG: ng.IntegrationRule(ng.TRIG, self._top_order)})
         gap, _ = _capsule_gap_cf(ng.CF((ng.x, ng.y, ng.z)) + w, centre_cf, axis_cf, electrode_radius)
         self.form = ng.BilinearForm(self.space, symmetric=True)
         # .Compile() flattens the expression trees: ~6x faster assembly of the AD Hessian
@@ -312,6 +347,16 @@ class ContactSolver:
         self.newton_iterations = 0
         self.load_steps = 0
         self._history: list[tuple[float, float]] = []
+        # bordered Newton of the force control (see _newton): the Gauss–Newton coupling of u and
+        # the push s, b(v) = ∂²Π/∂u∂s = −ε∫H(−g)(n·p)(n·v) dA₀, and c = ∂²Π/∂s² = ε∫H(−g)(n·p)² dA₀
+        gap_k, normal_k = _capsule_gap_cf(X + self.u, centre_cf, axis_cf, electrode_radius)
+        active = ng.IfPos(-gap_k, 1.0, 0.0)
+        n_dot_p = ng.InnerProduct(normal_k, ng.CF(tuple(float(c) for c in self.push)))
+        v = self.space.TestFunction()
+        self._coupling = ng.LinearForm(self.space)
+        self._coupling += (-self.penalty * active * n_dot_p * ng.InnerProduct(normal_k, v)).Compile() * top
+        self._coupling_ss = self.penalty * active * n_dot_p * n_dot_p
+        self._s = 0.0  # the push of the current state (self.u)
         self._linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True, tolerance=1e-9)
         self._free = np.array(list(self.space.FreeDofs()), dtype=bool)
         self.log: list[str] = []  # one line per Newton iteration and per load step (diagnostics)
@@ -326,64 +371,140 @@ class ContactSolver:
         value = self.form.Energy(vec)
         return value if math.isfinite(value) else math.inf
 
-    def _newton(self, tolerance: float | None = None) -> int:
-        """Damped Newton from the current ``u``; returns the iterations or raises ContactDivergence."""
+    def _newton(self, tolerance: float | None = None, force_target: float | None = None) -> int:
+        """Damped Newton from the current ``u`` (and push ``self._s``); returns the iterations or
+        raises ContactDivergence.
+
+        With ``force_target`` the push s is a second unknown (bordered Newton): the total potential
+        Π(u, s) = ∫Ψ + ½ε∫⟨−g⟩² − F_target·s is minimised over (u, s); ∂Π/∂s = F_push − F_target,
+        so its minimiser is the state whose force along the push direction is the target. The
+        Newton system [[K, b], [bᵀ, c]] is solved with one factorization of K (two solves and the
+        Schur complement c − bᵀK⁻¹b, the contact stiffness dF/ds)."""
         st = self.settings
         u = self.u.vec
         res, trial = u.CreateVector(), u.CreateVector()
         tol = (st.newton_tolerance if tolerance is None else tolerance) * self.radius
-        energy = self._energy(u)
+        bordered = force_target is not None
+        s = self._s
+
+        def potential(vec, push: float) -> float:
+            self._place(push)
+            value = self._energy(vec)
+            return value - force_target * push if bordered else value
+
+        energy = potential(u, s)
         if not math.isfinite(energy):
             raise ContactDivergence("initial guess has a non-finite energy (inverted elements)")
         increment_prev = math.inf
-        for iteration in range(1, st.max_newton_iterations + 1):
+        increment = math.inf
+        max_iterations = st.max_bordered_iterations if bordered else st.max_newton_iterations
+        for iteration in range(1, max_iterations + 1):
+            self._place(s)
             self.form.Apply(u, res)
             close = increment_prev <= st.exact_hessian_below * self.radius
-            form = self.form if close else self.newton_form
-            form.AssembleLinearization(u)  # (newton_form is linearised at self.u: u is self.u.vec)
-            du, slope, solver = None, math.nan, None
-            for solver in dict.fromkeys((st.inverse, st.fallback_inverse)):
-                try:
-                    if solver == st.inverse and st.reuse_factorization:
-                        du = self._linear.solve(form.mat, res)
-                    else:
-                        du = (form.mat.Inverse(self.space.FreeDofs(), inverse=solver) * res).Evaluate()
-                except Exception:  # noqa: BLE001 - factorization breakdown: try the fallback
+            # the exact Hessian near convergence; where it gives no descent direction or no positive
+            # contact stiffness (indefinite), this iteration falls back to the Gauss–Newton matrix
+            candidates = [self.form, self.newton_form] if close and self.newton_form is not self.form else [self.form if close else self.newton_form]
+            for form in candidates:
+                exact = form is self.form
+                form.AssembleLinearization(u)  # (newton_form is linearised at self.u: u is self.u.vec)
+                du, slope, solver, ds, r_s, failure = None, math.nan, None, 0.0, 0.0, None
+                for solver in dict.fromkeys((st.inverse, st.fallback_inverse)):
+                    try:
+                        if solver == st.inverse and st.reuse_factorization:
+                            solve = lambda rhs, mat=form.mat: self._linear.solve(mat, rhs)  # noqa: E731
+                        else:
+                            inverse = form.mat.Inverse(self.space.FreeDofs(), inverse=solver)
+                            solve = lambda rhs, inverse=inverse: (inverse * rhs).Evaluate()  # noqa: E731
+                        du = solve(res)
+                        if bordered:
+                            r_s = float(self.force_vector() @ self.push) - force_target
+                            if exact:  # exact b, c (central differences in s) with the exact K
+                                coupling, c_ss = self._exact_coupling(s, res)
+                            else:
+                                self._coupling.Assemble()
+                                coupling = self._coupling.vec
+                                c_ss = ng.Integrate(self._coupling_ss, self.mesh, ng.BND, order=self._top_order, definedon=self.mesh.Boundaries(TOP))
+                            x2 = solve(coupling)
+                            schur = c_ss - ng.InnerProduct(coupling, x2)
+                            if not schur > 1e-9 * max(c_ss, 1e-300):
+                                raise ContactDivergence(f"force control: no contact stiffness (electrode not touching; c {c_ss:.3e}, Schur complement {schur:.3e})")
+                            ds = (r_s - ng.InnerProduct(coupling, du)) / schur
+                            du.data -= ds * x2
+                    except ContactDivergence as error:
+                        failure, du = error, None
+                        break
+                    except Exception:  # noqa: BLE001 - factorization breakdown: try the fallback
+                        continue
+                    slope = -ng.InnerProduct(du, res) - ds * r_s
+                    if math.isfinite(slope):  # (a pivoting LU solves the same system: no use unless breakdown)
+                        break
+                last = form is candidates[-1]
+                if failure is not None:
+                    if last:
+                        raise failure
+                    self.log.append(f"newton {iteration}: exact Hessian rejected ({failure}); Gauss–Newton")
                     continue
-                slope = -ng.InnerProduct(du, res)
-                if math.isfinite(slope):  # (a pivoting LU solves the same system: no use unless breakdown)
+                if du is not None and math.isfinite(slope) and (slope <= 0 or last):
                     break
+                if not last:
+                    self.log.append(f"newton {iteration}: exact Hessian gives no descent direction; Gauss–Newton")
             if du is None or not math.isfinite(slope):
                 raise ContactDivergence(f"no finite Newton direction at iteration {iteration} (solvers {st.inverse}, {st.fallback_inverse})")
             if slope > 0:  # not a descent direction (indefinite Hessian): scaled steepest descent
                 scale = float(np.max(np.abs(du.FV().NumPy()))) / max(float(np.max(np.abs(res.FV().NumPy()))), 1e-300)
                 du.data = scale * res
-                slope = -scale * ng.InnerProduct(res, res)
-            increment = float(np.max(np.abs(du.FV().NumPy())))
+                ds = scale * r_s * (1e-6 if bordered else 0.0)
+                slope = -scale * ng.InnerProduct(res, res) - ds * r_s
+            increment = max(float(np.max(np.abs(du.FV().NumPy()))), abs(ds))
             if increment <= tol:  # quadratic convergence: the full step is below roundoff of the energy
                 u.data -= du
+                s -= ds
+                self._s = s
+                self._place(s)
                 self.log.append(f"newton {iteration}: |res| {self._free_norm(res):.3e} |du| {increment:.3e} converged")
                 return iteration
             step = 1.0
             while True:
                 trial.data = u - step * du
-                new_energy = self._energy(trial)
+                new_energy = potential(trial, s - step * ds)
                 if new_energy <= energy + 1e-4 * step * slope + 1e-13 * abs(energy):
                     break
                 step *= 0.5
                 if step < st.min_line_search_step:
+                    self._place(s)
                     raise ContactDivergence(
                         f"line search failed at Newton iteration {iteration} (energy {energy:.6e}, slope {slope:.3e})"
                     )
             u.data = trial
+            s -= step * ds
+            self._s = s
+            self._place(s)
             energy = new_energy
             increment_prev = increment if step == 1.0 else math.inf
             self.log.append(
-                f"newton {iteration}: |res| {self._free_norm(res):.3e} slope {slope:.3e} step {step:g} |du| {increment:.3e} ({solver})"
+                f"newton {iteration}: |res| {self._free_norm(res):.3e} slope {slope:.3e} step {step:g} |du| {increment:.3e}"
+                + (f" s {s / MM:.5f} mm F-F_t {r_s / GRAM_FORCE:+.4f} g ds {ds / MM:+.5f} mm S {schur:.3e} c {c_ss:.3e}" if bordered else "")
+                + f" ({solver})"
             )
         raise ContactDivergence(
-            f"Newton did not converge in {st.max_newton_iterations} iterations (last increment {increment:.3e} m, tolerance {tol:.1e} m)"
+            f"Newton did not converge in {max_iterations} iterations (last increment {increment:.3e} m, tolerance {tol:.1e} m)"
         )
+
+    def _exact_coupling(self, s: float, res) -> tuple:
+        """b = ∂(∂Π/∂u)/∂s and c = ∂F_push/∂s at the current u by central differences in s
+        (step 1e-7·r: truncation and roundoff both ≲ 1e-6 relative)."""
+        h = 1e-7 * self.radius
+        plus, minus, coupling = res.CreateVector(), res.CreateVector(), res.CreateVector()
+        self._place(s + h)
+        self.form.Apply(self.u.vec, plus)
+        f_plus = float(self.force_vector() @ self.push)
+        self._place(s - h)
+        self.form.Apply(self.u.vec, minus)
+        f_minus = float(self.force_vector() @ self.push)
+        self._place(s)
+        coupling.data = (1.0 / (2 * h)) * (plus - minus)
+        return coupling, (f_plus - f_minus) / (2 * h)
 
     def _free_norm(self, vec) -> float:
         return float(np.linalg.norm(vec.FV().NumPy()[self._free]))
@@ -408,6 +529,7 @@ class ContactSolver:
         while targets:
             target = targets[-1]
             self._place(target)
+            self._s = target
             self._predict(target)
             try:
                 self.newton_iterations += self._newton(tolerance)
@@ -433,7 +555,7 @@ class ContactSolver:
     # ---------------------------------------------------------------- outputs
     def force_vector(self) -> np.ndarray:
         """Total force of the electrode on the tissue [N] (integral of the penalty traction)."""
-        value = ng.Integrate(self._traction, self.mesh, ng.BND, order=self._intorder, definedon=self.mesh.Boundaries(TOP))
+        value = ng.Integrate(self._traction, self.mesh, ng.BND, order=self._top_order, definedon=self.mesh.Boundaries(TOP))
         return np.array(value, dtype=float)
 
     def _controlled_force(self, vector: np.ndarray) -> float:
@@ -458,7 +580,7 @@ class ContactSolver:
 
     def displaced_positions(self, points: np.ndarray) -> np.ndarray:
         """X + u(X) for the solver's current state (see :func:`displaced_positions`)."""
-        return displaced_positions(self.u, points, self.block_radius)
+        return displaced_positions(self.u, points, self.block_radius, self.settings.edge_blend_mm * MM)
 
     def _result(self, s: float, t0: float) -> ContactResult:
         top = self.mesh.Boundaries(TOP)
@@ -498,6 +620,9 @@ class ContactSolver:
             wall_time_s=time.perf_counter() - t0,
             ndof=int(sum(self.space.FreeDofs())),
             history=list(self._history),
+            electrode_radius=self.radius,
+            law=self.law,
+            edge_blend=self.settings.edge_blend_mm * MM,
         )
 
     # ---------------------------------------------------------------- drivers
@@ -535,6 +660,11 @@ class ContactSolver:
         st = self.settings
         t0 = time.perf_counter()
         self._reset_counters()
+        if st.force_control == "bordered" and self._force_is_conjugate():
+            try:
+                return self._solve_force_bordered(target, t0)
+            except ContactDivergence as error:  # fall back to the secant on F^{2/3}(s)
+                self.log.append(f"bordered force control failed ({error}); falling back to the secant")
         lo, hi = (0.0, 0.0), None  # (s, F) with F < target, F > target
         known = sorted(self._history)
         for s_k, f_k in known:
@@ -566,6 +696,50 @@ class ContactSolver:
             f"force control did not reach {target / GRAM_FORCE:.3f} g within {st.max_force_iterations} solves; "
             f"history (s mm, F g): {[(round(a / MM, 4), round(b / GRAM_FORCE, 3)) for a, b in points]}"
         )
+
+    def _force_is_conjugate(self) -> bool:
+        """Whether the controlled force is ∂Π/∂s (the force along the push direction)."""
+        component = self.settings.force_component
+        return component == "push" or (component == "vertical" and self.settings.push_direction == "vertical")
+
+    def hertz_push(self, force: float) -> float:
+        """Push s at which a Hertz contact of the tip sphere would carry ``force`` [N]:
+        δ = (3F / (16 μ √R))^{2/3} (incompressible), μ the geometric mean of the three
+        small-strain shear moduli C b_fs, C b_fn, C b_sn; s = δ / |p_z|."""
+        b = self.law.b
+        mu = self.law.stiffness * (b.b_fs * b.b_fn * b.b_sn) ** (1.0 / 3.0)
+        delta = (3.0 * force / (16.0 * mu * math.sqrt(self.radius))) ** (2.0 / 3.0)
+        return delta / abs(self.push[2])
+
+    def _solve_force_bordered(self, target: float, t0: float) -> ContactResult:
+        """Force control by the bordered Newton (s an unknown, see :meth:`_newton`), started from the
+        converged state whose force is nearest the target (s scaled by Hertz, u by s) or, for the
+        first solve, from u = 0 at the Hertz push :meth:`hertz_push`."""
+        known = [(abs(math.log(f / target)), s_k) for s_k, f in self._history if f > 0]
+        states = dict(self._states)
+        if known:
+            s_k = min(known)[1]
+            f_k = dict(self._history)[s_k]
+            s = s_k * (target / f_k) ** (2.0 / 3.0)
+            guess = states[s_k] * (s / s_k) if s_k in states else np.zeros(len(self.u.vec))
+        else:
+            s = self.hertz_push(target)
+            guess = np.zeros(len(self.u.vec))
+        self.u.vec.FV().NumPy()[:] = guess
+        self._s = s
+        self._place(s)
+        if not math.isfinite(self._energy(self.u.vec)):
+            self.u.vec.FV().NumPy()[:] = 0.0
+        self.newton_iterations += self._newton(force_target=target)
+        s = self._s
+        self.load_steps += 1
+        self.log.append(f"converged (force control, bordered) at push {s / MM:.5f} mm")
+        self._states.append((s, self.u.vec.FV().NumPy().copy()))
+        force = self._controlled_force(self.force_vector())
+        self._history.append((s, force))
+        if not abs(force - target) <= self.settings.force_tolerance * target:
+            raise ContactDivergence(f"bordered force control converged to {force / GRAM_FORCE:.4f} g, not {target / GRAM_FORCE:.4f} g")
+        return self._result(s, t0)
 
     def _next_push(self, points, lo, hi, target: float) -> float:
         """Secant on F^{2/3}(s) through the last two solves (or through the origin), clamped to the

@@ -22,6 +22,7 @@ from rfasim.physics.bioheat import HeatSolver
 from rfasim.physics.checkpoint import CheckpointStore, LoopState
 from rfasim.physics.celldeath import ArrheniusThreeState, CellDeathModel, ONeillThreeState, advance, substeps_for
 from rfasim.physics.electrical import PotentialSolver, joule_heating
+from rfasim.physics.flow import AdvectingVelocity, FlowField, irrigation_rate_ml_min
 
 
 class SolverDivergence(RuntimeError):
@@ -97,11 +98,18 @@ SAFETY_LIMITS = {  # model.md §8 (lit: Petras et al. 2021/2022)
 
 
 class ElectroThermal:
-    """Assembles the coupled problem on a mesh of the (deformed) configuration."""
+    """Assembles the coupled problem on a mesh of the (deformed) configuration.
 
-    def __init__(self, mesh: ng.Mesh, scenario: Scenario, velocity: ng.CoefficientFunction | None = None):
+    ``flow``: the flow field of each irrigation rate [mL/min] of the protocol (empty: still
+    blood); the field of the current phase advects heat. ``reference_points``: reference
+    position of every mesh vertex (default: the mesh's own), for the lesion metrics."""
+
+    def __init__(self, mesh: ng.Mesh, scenario: Scenario, flow: dict[float, FlowField] | None = None,
+                 reference_points: np.ndarray | None = None):
         self.mesh = mesh
         self.scenario = scenario
+        self.flow = flow or {}
+        self.advecting = AdvectingVelocity(mesh) if self.flow else None
         order = scenario.mesh.element_order
         laws = laws_by_subdomain(scenario)
 
@@ -117,13 +125,14 @@ class ElectroThermal:
         )
         dirichlet = "|".join((*names.BODY_TEMPERATURE_BOUNDARIES, names.IRRIGATION_INLET))
         self.heat = HeatSolver(
-            mesh, order, dirichlet, piecewise("heat_capacity"), piecewise("thermal_conductivity"), velocity
+            mesh, order, dirichlet, piecewise("heat_capacity"), piecewise("thermal_conductivity"),
+            None if self.advecting is None else self.advecting.field, shock_capturing=scenario.thermal.shock_capturing,
         )
         thermal = scenario.thermal
         self.boundary_temperature = mesh.BoundaryCF(
             {names.IRRIGATION_INLET: thermal.saline_temperature_c}, default=thermal.body_temperature_c
         )
-        self.tissue = TissueTopology.from_mesh(mesh)
+        self.tissue = TissueTopology.from_mesh(mesh, reference_points)
         self._region_vertices = {names.TISSUE: self.tissue.vertices, names.BLOOD: region_vertices(mesh, names.BLOOD)}
         self._thermistor_volume = ng.Integrate(1, mesh, definedon=mesh.Materials(names.THERMISTOR))
 
@@ -140,7 +149,7 @@ class ElectroThermal:
         model = cell_death_model(scenario.cell_death, scenario.thermal.body_temperature_c)
         steps = protocol_steps(scenario)
         tissue_vertices = self.tissue.vertices
-        temperature = self.heat.new_field(scenario.thermal.body_temperature_c)
+        temperature = self.initial_temperature()
         if resume is None:
             initial = temperature.vec.FV().NumPy()
             resume = LoopState(
@@ -154,8 +163,14 @@ class ElectroThermal:
             rf_off = Snapshot(loop.rf_off_time, self._field(self.heat.space, loop.rf_off_temperature),
                               self._field(self.potential.space, loop.rf_off_potential), loop.rf_off_cell_state)
         t = steps[loop.steps_done - 1].t_end if loop.steps_done else 0.0
+        phase = None
         for index in range(loop.steps_done, len(steps)):
             step = steps[index]
+            if self.advecting is not None:
+                rate = irrigation_rate_ml_min(scenario, step.t_end - step.dt / 2)
+                if rate != phase:
+                    self.advecting.assign(self.flow[rate])
+                    phase = rate
             potential_field = None
             if step.power > 0:
                 sigma = self.conductivity(temperature)
@@ -209,6 +224,15 @@ class ElectroThermal:
             initial_impedance=loop.initial_impedance,
             first_exceedance_s=loop.first_exceedance_s,
         )
+
+    def initial_temperature(self) -> ng.GridFunction:
+        """Body temperature; with flow, the irrigation channel already holds saline (the catheter
+        is flushed before RF; also what the lagged shock capturing needs, docs/flow.md)."""
+        thermal = self.scenario.thermal
+        temperature = self.heat.new_field(thermal.body_temperature_c)
+        if self.advecting is not None:
+            temperature.Set(self.mesh.MaterialCF({names.IRRIGATION: thermal.saline_temperature_c}, default=thermal.body_temperature_c))
+        return temperature
 
     @staticmethod
     def _field(space: ng.FESpace, values: np.ndarray) -> ng.GridFunction:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import time
+from typing import Callable
+
 import ngsolve as ng
 from ngsolve.krylovspace import CGSolver, GMResSolver
 
@@ -14,31 +17,50 @@ def curved_quadrature_bonus(mesh: ng.Mesh) -> int:
 
 class ReusedFactorization:
     """Solves a sequence of systems A_n x = b_n whose matrices change slowly (coefficients lagged
-    in temperature): the sparse direct factorization of an earlier A preconditions CG (symmetric)
-    or GMRes, and is refreshed whenever the Krylov solver needs more than ``max_iterations``.
-    The first system, and every refresh, is solved directly; ``max_iterations = 0`` factorizes
-    every system."""
+    in temperature, or a lagged wind): the sparse direct factorization of an earlier A
+    preconditions CG (symmetric) or GMRes, and is refreshed whenever the Krylov solver needs more
+    than ``max_iterations``. The first system, and every refresh, is solved directly;
+    ``max_iterations = 0`` factorizes every system.
 
-    def __init__(self, freedofs, symmetric: bool, tolerance: float = 1e-11, max_iterations: int = 25):
+    ``rent_or_buy``: also refresh once the Krylov time spent since the last factorization exceeds
+    what that factorization cost — total cost within a factor of two of the best refresh schedule
+    without knowing how fast the matrices drift. ``factorise(matrix, freedofs)``: the direct
+    solver (default: NGSolve's sparse Cholesky, or UMFPACK when not symmetric)."""
+
+    def __init__(self, freedofs, symmetric: bool, tolerance: float = 1e-11, max_iterations: int = 25,
+                 factorise: Callable[[ng.BaseMatrix, object], ng.BaseMatrix] | None = None, rent_or_buy: bool = False):
         self.freedofs = freedofs
         self.symmetric = symmetric
         self.tolerance = tolerance
         self.max_iterations = max_iterations
+        self.factorise = factorise or (
+            lambda matrix, free: matrix.Inverse(free, inverse="sparsecholesky" if symmetric else "umfpack")
+        )
+        self.rent_or_buy = rent_or_buy
         self._factor = None
+        self._factor_s = 0.0
+        self._krylov_s = 0.0
         self.factorizations = 0
         self.iterations = 0
 
     def _refactor(self, matrix: ng.BaseMatrix) -> None:
-        self._factor = matrix.Inverse(self.freedofs, inverse="sparsecholesky" if self.symmetric else "umfpack")
+        self._factor = None  # free the old factors first (memory)
+        start = time.perf_counter()
+        self._factor = self.factorise(matrix, self.freedofs)
+        self._factor_s = time.perf_counter() - start
+        self._krylov_s = 0.0
         self.factorizations += 1
 
     def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector) -> ng.BaseVector:
         """x on the free dofs (zero elsewhere) with A x = b there."""
-        if self._factor is not None and self.max_iterations > 0:
+        affordable = not self.rent_or_buy or self._krylov_s < self._factor_s
+        if self._factor is not None and self.max_iterations > 0 and affordable:
+            start = time.perf_counter()
             krylov = (CGSolver if self.symmetric else GMResSolver)(
                 mat=matrix, pre=self._factor, tol=self.tolerance, maxiter=self.max_iterations
             )
             solution = krylov.Solve(rhs)
+            self._krylov_s += time.perf_counter() - start
             self.iterations += krylov.iterations
             residuals = krylov.residuals
             if residuals and residuals[-1] <= self.tolerance * max(residuals[0], 1e-300):

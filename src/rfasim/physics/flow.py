@@ -4,10 +4,12 @@ Two stages (docs/flow.md):
 
 1. **Momentum**: equal-order P1/P1 velocity–pressure with residual-based stabilisation
    (SUPG for the convection, PSPG for the pressure, LSIC grad-div), linearised by Picard
-   (Oseen) iterations with an optional pseudo-time term; or implicit-Euler time stepping
-   with the convecting velocity lagged by one step (the transient mode). Each linear system
-   is solved by a sparse direct factorisation that is reused as a GMRes preconditioner for
-   the following, slowly changing systems (:class:`rfasim.physics.fem.ReusedFactorization`).
+   (Oseen) iterations with an optional pseudo-time term (``mode="steady"``); or implicit-Euler
+   time steps with the convecting velocity lagged by one step, averaged over the last steps
+   (``mode="transient_mean"``: heat steps 0.5–2 s, far longer than the ~25 ms vortex-shedding
+   period at Re ≈ 566, so heat sees the mean flow). The element matrices are computed with
+   numpy (3D, P1); each linear system is solved by a sparse LU (SuperLU), which in the
+   transient mode is reused as the GMRes preconditioner of the following steps.
 
        (u·∇)u − ν Δu + ∇p = 0,  div u = 0     in the fluid,
        u = (U, 0, 0) on the inflow part of the chamber wall (n_x < 0),
@@ -18,7 +20,8 @@ Two stages (docs/flow.md):
 2. **Conservative projection**: the P1 velocity is L2-projected onto the exactly
    divergence-free lowest-order Raviart–Thomas fields (RT0, one flux per face) with the
    exact face fluxes on the inflow, the channel inlet (scaled so the discrete flux equals the
-   set rate) and zero normal flux on the walls. The projected field is what advects heat:
+   set rate) and zero normal flux on the walls (hybridised: condensed to a face system solved
+   by sparse Cholesky). The projected field is what advects heat:
    it is pointwise divergence-free, so the pore flux equals the irrigation rate and the
    chamber's inflow equals its outflow to solver precision, even where a pore is a single
    element across (where a P1 velocity cannot carry any flux at all).
@@ -31,12 +34,15 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import ngsolve as ng
 import numpy as np
 
 from rfasim.config.schema import Scenario
 from rfasim.geometry import names
+from rfasim.geometry.meshing import vertex_positions
+
 from rfasim.physics.fem import ReusedFactorization
 
 #: walls of the fluid (no slip); the channel inlet is a Dirichlet boundary too
@@ -55,6 +61,31 @@ class FlowSolverSettings:
     verbose: bool = False
     krylov_tolerance: float = 1e-10
     krylov_max_iterations: int = 0  # 0: direct factorisation of every system (see _linear_solver)
+    #: "steady": Picard to a steady state; "transient_mean": implicit-Euler steps from the start
+    #: state, returning the time average of the last ``average_steps`` steps (docs/flow.md).
+    #: Recommended for the pipeline: "transient_mean" with the defaults below (the default stays
+    #: "steady" so that callers passing Picard settings only keep their cost)
+    mode: Literal["steady", "transient_mean"] = "steady"
+    #: transient_mean (docs/flow.md, "Steady or transient"): Δt = 2 ms, 80 ms in all, the last
+    #: 40 ms averaged: 12 % (L2, 5 mm around the tip) from the Δt = 1 ms mean over 60–120 ms
+    time_step_s: float = 2e-3
+    steps: int = 40  # steps in all (development + averaging window)
+    average_steps: int = 20  # the last this many steps are averaged
+    #: transient_mean: GMRes preconditioned by the factorisation of an earlier step (refreshed by
+    #: a rent-or-buy rule, and when GMRes needs more than this many iterations; 0: factorise
+    #: every step)
+    transient_krylov_max_iterations: int = 25
+    transient_krylov_tolerance: float = 1e-3  # relative to the residual of the step's increment (docs/flow.md)
+    projection: Literal["hybrid", "mixed"] = "hybrid"  # RT0 projection solver (same solution)
+    #: transient_mean: ball around the tip centre of the diagnostic mean_window_change_tip
+    #: (the electrode and its near wake)
+    diagnostic_ball_radius_mm: float = 5.0
+    #: "vectorised": numpy element matrices on affine tetrahedra (3D, order 1; ~10× faster);
+    #: "symbolic": NGSolve forms (any dimension and order, curved elements)
+    assembly: Literal["vectorised", "symbolic"] = "vectorised"
+    #: sparse direct solver of the momentum systems: "superlu" (SciPy, ordering kept, docs/flow.md)
+    #: or "umfpack" (NGSolve)
+    factorization: Literal["superlu", "umfpack"] = "superlu"
 
 
 @dataclass
@@ -93,9 +124,14 @@ class StabilisedNavierStokes:
         self.boundary = ng.GridFunction(self.space)  # Dirichlet values (and initial guess)
         self.state = ng.GridFunction(self.space)
         self.order = order
+        self.definedon = definedon
+        self._inv_dt = ng.Parameter(0.0)
+        self._system = None  # (form, rhs) with the wind and the previous step = self.state
+        self.timings = {"assembly_s": 0.0, "linear_solve_s": 0.0}
 
-    def _form(self, wind: ng.CoefficientFunction, inv_dt: float, previous=None):
-        """Oseen operator with convecting velocity ``wind``; ``inv_dt`` = 1/Δt (0: steady)."""
+    def _form(self, wind: ng.CoefficientFunction, inv_dt, previous=None):
+        """Oseen operator with convecting velocity ``wind``; ``inv_dt`` = 1/Δt (0: steady; a
+        number or an ng.Parameter)."""
         (u, p), (v, q) = self.space.TnT()
         nu = self.nu
         h = ng.specialcf.mesh_size
@@ -114,32 +150,66 @@ class StabilisedNavierStokes:
                      - ng.div(v) * p + ng.div(u) * q + tau_m * residual * test + tau_c * ng.div(u) * ng.div(v))
         form += integrand.Compile() * ng.dx
         rhs = ng.LinearForm(self.space)
-        if previous is not None and inv_dt > 0:
-            rhs += inv_dt * previous * (v + tau_m * test) * ng.dx
+        if previous is not None and (isinstance(inv_dt, ng.Parameter) or inv_dt > 0):
+            rhs += (inv_dt * previous * (v + tau_m * test)).Compile() * ng.dx
         return form, rhs
 
-    def _linear_solver(self) -> ReusedFactorization | None:
-        """None: a fresh direct factorisation per system (cheapest for P1/P1 in 3D, where a
-        factorisation costs about as much as two GMRes steps); else reuse one as a preconditioner."""
+    def _linear_solver(self, max_iterations: int | None = None, tolerance: float | None = None) -> ReusedFactorization | None:
+        """None: a fresh direct factorisation per system; else one factorisation reused as the
+        GMRes preconditioner of the following systems (refreshed when GMRes needs more than
+        ``max_iterations``)."""
         s = self.settings
-        if s.krylov_max_iterations <= 0:
+        max_iterations = s.krylov_max_iterations if max_iterations is None else max_iterations
+        if max_iterations <= 0:
             return None
-        return ReusedFactorization(self.freedofs, symmetric=False, tolerance=s.krylov_tolerance,
-                                   max_iterations=s.krylov_max_iterations)
+        return ReusedFactorization(self.freedofs, symmetric=False, max_iterations=max_iterations,
+                                   tolerance=s.krylov_tolerance if tolerance is None else tolerance)
 
-    def _solve_linear(self, wind, inv_dt, previous, linear: ReusedFactorization) -> ng.GridFunction:
-        form, rhs = self._form(wind, inv_dt, previous)
-        form.Assemble()
-        rhs.Assemble()
-        solution = ng.GridFunction(self.space)
-        solution.vec.data = self.boundary.vec
-        r = rhs.vec.CreateVector()
-        r.data = rhs.vec - form.mat * solution.vec
-        if linear is None:
-            solution.vec.data += form.mat.Inverse(self.freedofs, inverse="umfpack") * r
+    def _step(self, inv_dt: float, linear: ReusedFactorization | None) -> ng.BaseVector:
+        """The next Oseen / implicit-Euler iterate from :attr:`state` (wind and previous step);
+        the forms are built once and re-assembled with the new wind (same sparsity)."""
+        start = time.perf_counter()
+        if self._system is None:
+            if self.settings.assembly == "vectorised" and self.mesh.dim == 3 and self.order == 1 and self.definedon:
+                self._system = _TetP1Operator(self.mesh, self.space, self.definedon, self.nu)
+            else:
+                self._system = self._form(self.state.components[0], self._inv_dt, self.state.components[0])
+        if isinstance(self._system, _TetP1Operator):
+            rhs = self.state.vec.CreateVector()
+            matrix = self._system.assemble(self.state.vec, inv_dt, rhs)
         else:
-            solution.vec.data += linear.solve(form.mat, r)
+            form, linear_form = self._system
+            self._inv_dt.Set(inv_dt)
+            form.Assemble()
+            linear_form.Assemble()
+            matrix, rhs = form.mat, linear_form.vec
+        # solve for the increment from the current state (Dirichlet values from :attr:`boundary`),
+        # so that a Krylov tolerance is relative to the change of the step
+        solution = self.state.vec.CreateVector()
+        solution.data = self.state.vec
+        fixed = self._fixed()
+        solution.FV().NumPy()[fixed] = self.boundary.vec.FV().NumPy()[fixed]
+        r = rhs.CreateVector()
+        r.data = rhs - matrix * solution
+        assembled = time.perf_counter()
+        if linear is None:
+            solution.data += _factorise(matrix, self.freedofs, self.settings.factorization) * r
+        else:
+            solution.data += linear.solve(matrix, r)
+        self.timings["assembly_s"] += assembled - start
+        self.timings["linear_solve_s"] += time.perf_counter() - assembled
         return solution
+
+    def _fixed(self) -> np.ndarray:
+        if getattr(self, "_fixed_mask", None) is None or len(self._fixed_mask) != self.space.ndof:
+            self._fixed_mask = ~_mask(self.freedofs)
+        return self._fixed_mask
+
+    def _velocity_change(self, new: ng.BaseVector, old: ng.BaseVector) -> float:
+        velocity_dofs = self.space.Range(0)
+        diff = new.CreateVector()
+        diff.data = new - old
+        return ng.Norm(diff[velocity_dofs]) / max(ng.Norm(new[velocity_dofs]), 1e-300)
 
     def steady(self, initial: ng.GridFunction | None = None) -> dict[str, float]:
         """Picard iterations (with pseudo-time continuation) to the steady state in :attr:`state`."""
@@ -148,20 +218,12 @@ class StabilisedNavierStokes:
         self.state.vec.data = (initial or self.boundary).vec
         dt = s.pseudo_time_step_s
         change = math.inf
-        history = []
         for iteration in range(1, s.max_iterations + 1):
-            previous = ng.GridFunction(self.space)
-            previous.vec.data = self.state.vec
-            inv_dt = 0.0 if dt is None else 1.0 / dt
-            new = self._solve_linear(previous.components[0], inv_dt, previous.components[0], linear)
-            diff = new.vec.CreateVector()
-            diff.data = new.vec - self.state.vec
-            velocity_dofs = self.space.Range(0)
-            change = ng.Norm(diff[velocity_dofs]) / max(ng.Norm(new.vec[velocity_dofs]), 1e-300)
-            history.append(change)
+            new = self._step(0.0 if dt is None else 1.0 / dt, linear)
+            change = self._velocity_change(new, self.state.vec)
             if s.verbose:
                 print(f"flow iteration {iteration}: change {change:.2e}", flush=True)
-            self.state.vec.data = new.vec
+            self.state.vec.data = new
             if not np.isfinite(change):
                 raise FloatingPointError("flow solver produced non-finite values")
             if dt is not None:
@@ -171,18 +233,49 @@ class StabilisedNavierStokes:
         return {"iterations": iteration, "final_change": change, "converged": float(change < s.tolerance),
                 **_counts(linear, iteration)}
 
-    def transient(self, dt: float, steps: int, initial: ng.GridFunction | None = None, on_step=None) -> dict[str, float]:
-        """Implicit Euler with the convecting velocity lagged by one step (linearly implicit)."""
-        linear = self._linear_solver()
+    def transient(self, dt: float, steps: int, initial: ng.GridFunction | None = None, on_step=None,
+                  average_steps: int = 0, linear: ReusedFactorization | None | str = "settings") -> dict[str, float]:
+        """Implicit Euler with the convecting velocity lagged by one step (linearly implicit).
+
+        ``average_steps > 0``: afterwards :attr:`state` holds the mean of the last that many
+        steps (and :attr:`halves` the means of the first and second half of that window)."""
+        if linear == "settings":
+            linear = self._linear_solver()
         if initial is not None:
             self.state.vec.data = initial.vec
+        average_steps = min(average_steps, steps)
+        first_half = average_steps // 2
+        sums = [self.state.vec.CreateVector(), self.state.vec.CreateVector()]
+        for v in sums:
+            v[:] = 0.0
+        change = math.nan
         for step in range(1, steps + 1):
-            previous = ng.GridFunction(self.space)
-            previous.vec.data = self.state.vec
-            self.state.vec.data = self._solve_linear(previous.components[0], 1.0 / dt, previous.components[0], linear).vec
+            new = self._step(1.0 / dt, linear)
+            change = self._velocity_change(new, self.state.vec)
+            self.state.vec.data = new
+            if not np.isfinite(change):
+                raise FloatingPointError("flow solver produced non-finite values")
+            window = step - (steps - average_steps)  # 1.. average_steps inside the window
+            if window > 0:
+                sums[0 if window <= first_half else 1].data += new
+            if self.settings.verbose:
+                counts = _counts(linear, step)
+                print(f"flow step {step} (t = {step * dt * 1e3:.1f} ms): change {change:.2e}, "
+                      f"{counts['factorizations']} factorisations, {counts['krylov_iterations']} GMRes its, "
+                      f"assembly {self.timings['assembly_s']:.1f} s, solves {self.timings['linear_solve_s']:.1f} s",
+                      flush=True)
             if on_step is not None:
                 on_step(step * dt, self.state)
-        return {"steps": steps, **_counts(linear, steps)}
+        info = {"steps": steps, "final_change": change, **_counts(linear, steps)}
+        if average_steps > 0:
+            self.halves = []
+            for v, count in zip(sums, (first_half, average_steps - first_half)):
+                half = ng.GridFunction(self.space)
+                half.vec.data = (1.0 / max(count, 1)) * v
+                self.halves.append(half)
+            self.state.vec.data = (1.0 / average_steps) * (sums[0] + sums[1])
+            info["average_steps"] = average_steps
+        return info
 
     def boundary_force(self, boundary: str) -> np.ndarray:
         """Force per unit density exerted by the fluid on ``boundary`` (a Dirichlet boundary),
@@ -202,7 +295,157 @@ class StabilisedNavierStokes:
         return np.array(force)
 
 
-def _counts(linear: ReusedFactorization | None, systems: int) -> dict[str, int]:
+class _SuperLUInverse(ng.BaseMatrix):
+    """Sparse LU (SciPy's SuperLU) of ``matrix`` on ``freedofs``, applied as an NGSolve operator
+    (zero on the other dofs). Fill-reducing ordering on the pattern of A + Aᵀ with diagonal
+    pivots preferred (threshold 0.01): the operator has a symmetric pattern and a positive
+    diagonal (mass, viscosity, SUPG; PSPG in the pressure block). Factorises about as fast as
+    UMFPACK (10 % faster over 17 coarse matrices), and its triangular solves, what each GMRes
+    iteration costs, are 3–4× faster (docs/flow.md)."""
+
+    def __init__(self, matrix: ng.BaseMatrix, freedofs):
+        super().__init__()
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.linalg import splu
+
+        values, columns, pointers = matrix.CSR()
+        full = csr_matrix((np.asarray(values), np.asarray(columns), np.asarray(pointers)), shape=(matrix.height, matrix.width))
+        self.free = np.flatnonzero(_mask(freedofs))
+        self.n = matrix.height
+        self.lu = splu(full[self.free][:, self.free].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
+                       options={"SymmetricMode": True})
+
+    def Height(self) -> int:  # noqa: N802 (ngsolve.BaseMatrix interface)
+        return self.n
+
+    def Width(self) -> int:  # noqa: N802
+        return self.n
+
+    def IsComplex(self) -> bool:  # noqa: N802
+        return False
+
+    def CreateColVector(self):  # noqa: N802
+        return ng.BaseVector(self.n)
+
+    def CreateRowVector(self):  # noqa: N802
+        return ng.BaseVector(self.n)
+
+    def Mult(self, x, y) -> None:  # noqa: N802
+        out = y.FV().NumPy()
+        out[:] = 0.0
+        out[self.free] = self.lu.solve(x.FV().NumPy()[self.free])
+
+
+def _factorise(matrix: ng.BaseMatrix, freedofs, method: str) -> ng.BaseMatrix:
+    if method == "superlu":
+        return _SuperLUInverse(matrix, freedofs)
+    return matrix.Inverse(freedofs, inverse=method)
+
+
+class _TetP1Operator:
+    """Vectorised (numpy) assembly of the same P1/P1 SUPG/PSPG/LSIC Oseen operator on
+    straight-sided tetrahedra, written into the values of an NGSolve matrix of ``space``.
+
+    About 10× faster than the symbolic assembly, whose cost is dominated by differentiating the
+    stabilisation terms with respect to 17 × 17 proxy components (docs/flow.md). Differences to
+    :meth:`StabilisedNavierStokes._form`: the element geometry is affine (the momentum
+    equation; the conservative projection uses the curved mesh) and τ_M, τ_C are evaluated
+    with the wind at the element centroid. Mass, convection and SUPG integrals of products of
+    P1 functions are exact."""
+
+    def __init__(self, mesh: ng.Mesh, space: ng.FESpace, definedon: str, nu: float):
+        ngmesh = mesh.ngmesh
+        elements = ngmesh.Elements3D().NumPy()
+        materials = set(definedon.split("|"))
+        inside = np.array([ngmesh.GetMaterial(int(i)) in materials for i in range(1, ngmesh.GetNDomains() + 1)])
+        keep = inside[elements["index"] - 1]
+        nodes = elements["nodes"][keep][:, :4].astype(np.int64) - 1
+        self.nodes = nodes
+        self.nu = nu
+        x = vertex_positions(mesh)[nodes]  # (ne, 4, 3), on the moved mesh if it is deformed
+        jac = np.stack([x[:, k] - x[:, 0] for k in (1, 2, 3)], axis=2)  # columns x_k − x_0
+        det = np.linalg.det(jac)
+        inv = np.linalg.inv(jac)  # rows: gradients of λ_1..λ_3
+        grads = np.concatenate([-inv.sum(axis=1, keepdims=True), inv], axis=1)  # (ne, 4, 3)
+        self.grads = grads
+        self.volume = np.abs(det) / 6
+        self.h = np.abs(det) ** (1 / 3)  # ngsolve's specialcf.mesh_size on a tetrahedron
+        scalar_ndof = space.components[0].ndof // 3
+        self.scalar_ndof = scalar_ndof
+        dofs = np.concatenate([nodes + c * scalar_ndof for c in range(4)], axis=1)  # (ne, 16): u_x, u_y, u_z, p
+        self.dofs = dofs
+        self.mass_hat = (np.ones((4, 4)) + np.eye(4)) / 20
+        # positions of the 16 × 16 element entries in the CSR values of the NGSolve matrix
+        structure = ng.BilinearForm(space)
+        (u, p), (v, q) = space.TnT()
+        structure += (u * v + p * q) * ng.dx
+        structure.Assemble()
+        self.matrix = structure.mat
+        _, columns, pointers = self.matrix.CSR()
+        columns = np.asarray(columns, dtype=np.int64)
+        pointers = np.asarray(pointers, dtype=np.int64)
+        ndof = space.ndof
+        keys = np.repeat(np.arange(ndof, dtype=np.int64), np.diff(pointers)) * ndof + columns
+        wanted = (dofs[:, :, None] * ndof + dofs[:, None, :]).ravel()  # [element, row (test), column (trial)]
+        self.positions = np.searchsorted(keys, wanted)
+        if not np.array_equal(keys[np.minimum(self.positions, len(keys) - 1)], wanted):
+            raise RuntimeError("element couplings missing from the matrix graph")
+        self.nze = len(keys)
+
+    def _element_matrices(self, wind: np.ndarray, inv_dt: float):
+        """(ne, 16, 16) element matrices [test, trial] of the operator and (ne, 16, 12) of its
+        time part (the right-hand side is that times the previous velocity)."""
+        g, vol, h, nu = self.grads, self.volume, self.h, self.nu
+        ne = len(vol)
+        w = wind  # (ne, 4, 3) nodal wind
+        centre = w.mean(axis=1)
+        speed = np.sqrt((centre**2).sum(axis=1))
+        tau_m = 1 / np.sqrt((2 * inv_dt) ** 2 + (2 * speed / h) ** 2 + 9 * (4 * nu / h**2) ** 2)
+        tau_c = h**2 / (6 * tau_m)
+        mass = vol[:, None, None] * self.mass_hat  # ∫ φ_i φ_j
+        wg = w @ g.transpose(0, 2, 1)  # [k, j] = w_k · ∇φ_j
+        conv = mass @ wg  # [i, j] = ∫ φ_i (w·∇φ_j)
+        supg = wg.transpose(0, 2, 1) @ conv  # ∫ (w·∇φ_i)(w·∇φ_j) = Σ_kl (w_k·∇φ_i) M_kl (w_l·∇φ_j)
+        stiff = vol[:, None, None] * (g @ g.transpose(0, 2, 1))  # ∫ ∇φ_i·∇φ_j
+        mean_conv = vol[:, None] / 4 * wg.sum(axis=1)  # [j] = ∫ w·∇φ_j
+        tm = tau_m[:, None, None]
+        conv_t = conv.transpose(0, 2, 1)  # [i, j] = ∫ (w·∇φ_i) φ_j
+        time_vv = inv_dt * (mass + tm * conv_t)
+        block = time_vv + conv + nu * stiff + tm * supg
+        matrix = np.zeros((ne, 16, 16))
+        lsic = (tau_c * vol)[:, None, None] * g
+        for a in range(3):
+            matrix[:, 4 * a:4 * a + 4, 4 * a:4 * a + 4] += block
+            for b in range(3):  # LSIC: τ_C ∂_a φ_j ∂_b φ_i (trial component a, test component b)
+                matrix[:, 4 * b:4 * b + 4, 4 * a:4 * a + 4] += lsic[:, :, None, b] * g[:, None, :, a]
+            ga = g[:, :, a]
+            # pressure trial, velocity test: −∫ ∂_a φ_i ψ_j + τ ∫ ∂_a ψ_j (w·∇φ_i)
+            matrix[:, 4 * a:4 * a + 4, 12:] = (-ga * (vol[:, None] / 4))[:, :, None] + tm * np.einsum(
+                "ei,ej->eij", mean_conv, ga)
+            # velocity trial, pressure test: ∫ ∂_a φ_j ψ_i + τ ∫ (inv_dt φ_j + w·∇φ_j) ∂_a ψ_i
+            matrix[:, 12:, 4 * a:4 * a + 4] = (ga * (vol[:, None] / 4))[:, None, :] + tm * np.einsum(
+                "ei,ej->eij", ga, inv_dt * vol[:, None] / 4 + mean_conv)
+        matrix[:, 12:, 12:] = tm * stiff
+        time_part = np.zeros((ne, 16, 12))
+        for a in range(3):
+            time_part[:, 4 * a:4 * a + 4, 4 * a:4 * a + 4] = time_vv
+            time_part[:, 12:, 4 * a:4 * a + 4] = tm * inv_dt * np.einsum("ei,e->ei", g[:, :, a], vol / 4)[:, :, None]
+        return matrix, time_part
+
+    def assemble(self, state: ng.BaseVector, inv_dt: float, rhs: ng.BaseVector) -> ng.BaseMatrix:
+        """The operator with the wind = velocity of ``state`` (into :attr:`matrix`) and the
+        right-hand side inv_dt·(u_prev, v + τ test) with u_prev = that velocity (into ``rhs``)."""
+        values = state.FV().NumPy()
+        previous = values[self.dofs[:, :12]]  # (ne, 12) nodal velocity, component-major
+        wind = previous.reshape(-1, 3, 4).transpose(0, 2, 1)  # (ne, 4 nodes, 3)
+        matrix, time_part = self._element_matrices(wind, inv_dt)
+        self.matrix.AsVector().FV().NumPy()[:] = np.bincount(self.positions, weights=matrix.ravel(), minlength=self.nze)
+        element_rhs = np.einsum("eij,ej->ei", time_part, previous)
+        rhs.FV().NumPy()[:] = np.bincount(self.dofs.ravel(), weights=element_rhs.ravel(), minlength=len(values))
+        return self.matrix
+
+
+def _counts(linear, systems: int) -> dict[str, int]:
     if linear is None:
         return {"factorizations": systems, "krylov_iterations": 0}
     return {"factorizations": linear.factorizations, "krylov_iterations": linear.iterations}
@@ -210,32 +453,103 @@ def _counts(linear: ReusedFactorization | None, systems: int) -> dict[str, int]:
 
 # --------------------------------------------------------------------------- projection
 def divergence_free_projection(mesh: ng.Mesh, velocity: ng.CoefficientFunction, normal_flux_dofs: dict[int, float],
-                               wall: str, definedon: str = FLUID):
+                               wall: str, definedon: str = FLUID, method: str = "hybrid", timings: dict | None = None):
     """L2 projection of ``velocity`` onto the divergence-free RT0 fields on ``definedon`` with the
-    face fluxes of ``normal_flux_dofs`` (dof → coefficient) and zero flux through ``wall``;
-    faces of the fluid boundary in neither are free (their Lagrange multiplier, a pressure,
-    vanishes: the do-nothing outflow)."""
+    face fluxes of ``normal_flux_dofs`` (dof of ``HDiv(order=0, RT=True, definedon)`` → coefficient)
+    and zero flux through ``wall``; faces of the fluid boundary in neither are free (their
+    Lagrange multiplier, a pressure, vanishes: the do-nothing outflow).
+
+    ``method="mixed"``: the RT0/P0 saddle point, UMFPACK. ``"hybrid"`` (same solution): broken RT0
+    and P0 per element, normal continuity by a face multiplier (the pressure trace λ); the
+    element unknowns are condensed and the face system, symmetric and definite, is factorised
+    by sparse Cholesky, about 20× faster (docs/flow.md)."""
+    start = time.perf_counter()
     flux_space = ng.HDiv(mesh, order=0, RT=True, dirichlet=wall, definedon=definedon)
-    multiplier = ng.L2(mesh, order=0, definedon=definedon)
-    space = flux_space * multiplier
-    (u, phi), (v, psi) = space.TnT()
-    form = ng.BilinearForm(space)
-    form += (u * v + phi * ng.div(v) + psi * ng.div(u)) * ng.dx
-    form.Assemble()
-    rhs = ng.LinearForm(space)
-    rhs += velocity * v * ng.dx
-    rhs.Assemble()
-    free = space.FreeDofs()
-    solution = ng.GridFunction(space)
-    for dof, value in normal_flux_dofs.items():
-        free[dof] = False
-        solution.vec[dof] = value
-    r = rhs.vec.CreateVector()
-    r.data = rhs.vec - form.mat * solution.vec
-    solution.vec.data += form.mat.Inverse(free, inverse="umfpack") * r
     projected = ng.GridFunction(flux_space, "velocity")
-    projected.vec.data = solution.components[0].vec
+    if method == "mixed":
+        multiplier = ng.L2(mesh, order=0, definedon=definedon)
+        space = flux_space * multiplier
+        (u, phi), (v, psi) = space.TnT()
+        form = ng.BilinearForm(space)
+        form += (u * v + phi * ng.div(v) + psi * ng.div(u)) * ng.dx
+        form.Assemble()
+        rhs = ng.LinearForm(space)
+        rhs += velocity * v * ng.dx
+        rhs.Assemble()
+        free = space.FreeDofs()
+        solution = ng.GridFunction(space)
+        for dof, value in normal_flux_dofs.items():
+            free[dof] = False
+            solution.vec[dof] = value
+        r = rhs.vec.CreateVector()
+        r.data = rhs.vec - form.mat * solution.vec
+        assembled = time.perf_counter()
+        solution.vec.data += form.mat.Inverse(free, inverse="umfpack") * r
+        projected.vec.data = solution.components[0].vec
+    elif method == "hybrid":
+        # prescribed fluxes as a conforming RT0 field (its normal trace is nonzero only on those faces)
+        prescribed = ng.GridFunction(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
+        for dof, value in normal_flux_dofs.items():
+            prescribed.vec[dof] = value
+        broken = ng.Discontinuous(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
+        pressure = ng.L2(mesh, order=0, definedon=definedon)
+        trace = ng.FacetFESpace(mesh, order=0, definedon=definedon)
+        space = broken * pressure * trace
+        (u, phi, lam), (v, psi, mu) = space.TnT()
+        n = ng.specialcf.normal(mesh.dim)
+        form = ng.BilinearForm(space, condense=True)
+        form += (u * v + phi * ng.div(v) + psi * ng.div(u)) * ng.dx
+        form += (lam * (v * n) + mu * (u * n)) * ng.dx(element_boundary=True)
+        form.Assemble()
+        rhs = ng.LinearForm(space)
+        rhs += velocity * v * ng.dx
+        rhs += (prescribed * n) * mu * ng.dx(element_boundary=True)
+        rhs.Assemble()
+        # λ = 0 (do-nothing) on the faces of the fluid's boundary that are neither wall nor prescribed
+        free = space.FreeDofs(True)
+        offset = broken.ndof + pressure.ndof
+        fixed = _do_nothing_facets(mesh, trace, wall, normal_flux_dofs, definedon)
+        for d in np.flatnonzero(fixed):
+            free[offset + int(d)] = False
+        solution = ng.GridFunction(space)
+        r = rhs.vec
+        r.data += form.harmonic_extension_trans * r
+        assembled = time.perf_counter()
+        solution.vec.data = form.mat.Inverse(free, inverse="sparsecholesky") * r
+        solution.vec.data += form.harmonic_extension * solution.vec
+        solution.vec.data += form.inner_solve * r
+        projected.vec.data = ng.ConvertOperator(broken, flux_space) * solution.components[0].vec
+    else:
+        raise ValueError(f"unknown projection method {method!r}")
+    if timings is not None:
+        timings["projection_assembly_s"] = assembled - start
+        timings["projection_solve_s"] = time.perf_counter() - assembled
     return projected
+
+
+def _do_nothing_facets(mesh: ng.Mesh, trace: ng.FESpace, wall: str, prescribed_dofs, definedon: str) -> np.ndarray:
+    """Mask over the dofs of ``trace`` (P0 on the faces of ``definedon``): faces on the boundary
+    of ``definedon`` that are not in ``wall`` and carry no prescribed flux."""
+    mu = trace.TestFunction()
+    n = ng.specialcf.normal(mesh.dim)
+
+    def facet_integral(integrand, measure):
+        form = ng.LinearForm(trace)
+        form += integrand * mu * measure
+        form.Assemble()
+        return form.vec.FV().NumPy().copy()
+
+    boundary = ng.dx(element_boundary=True)
+    total = facet_integral(ng.CF(1.0), boundary)  # (number of elements on the face) × area
+    # Σ_T ∫ n_T vanishes on interior faces (opposite normals), is area · n on boundary faces
+    normal_sum = np.sqrt(sum(facet_integral(n[i], boundary) ** 2 for i in range(mesh.dim)))
+    on_boundary = normal_sum > 0.5 * total
+    on_wall = facet_integral(ng.CF(1.0), ng.ds(definedon=mesh.Boundaries(wall))) != 0
+    marker = ng.GridFunction(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
+    for dof in prescribed_dofs:
+        marker.vec[dof] = 1.0
+    is_prescribed = facet_integral(ng.sqrt((marker * n) ** 2), boundary) != 0
+    return on_boundary & ~on_wall & ~is_prescribed
 
 
 # --------------------------------------------------------------------------- catheter problem
@@ -298,12 +612,14 @@ def catheter_reynolds(scenario: Scenario) -> float:
 def solve_flow(mesh: ng.Mesh, scenario: Scenario, meshed_domain, irrigation_ml_min: float,
                settings: FlowSolverSettings = FlowSolverSettings(), initial: FlowField | None = None,
                transient: tuple[float, int] | None = None) -> FlowField:
-    """Steady (Picard + pseudo-time) flow for one irrigation rate [mL/min].
+    """Flow for one irrigation rate [mL/min]: steady (Picard + pseudo-time) or, with
+    ``settings.mode = "transient_mean"``, the mean of implicit-Euler steps (docs/flow.md).
 
     ``meshed_domain``: the :class:`rfasim.geometry.meshing.MeshedDomain` of ``mesh`` (catheter
     axis and tip centre). ``initial``: a previous FlowField (e.g. of another irrigation phase)
     to start from. ``transient = (dt, steps)`` runs implicit-Euler time steps from the initial
-    state instead (for the steady-vs-transient study). Call inside ``ng.TaskManager()``.
+    state and returns the last one (for the steady-vs-transient study; overrides the mode).
+    Call inside ``ng.TaskManager()``.
     """
     start = time.perf_counter()
     flow = scenario.flow
@@ -328,10 +644,10 @@ def solve_flow(mesh: ng.Mesh, scenario: Scenario, meshed_domain, irrigation_ml_m
     profile = irrigation_profile(scenario, tip, axis, rate)
     u_boundary = ns.boundary.components[0]
     u_boundary.Set(profile, ng.BND, definedon=mesh.Boundaries(names.IRRIGATION_INLET))
-    for c in range(3):
-        value = inflow_speed if c == 0 else 0.0
-        for vertex in inflow_vertices:
-            u_boundary.vec[int(vertex + c * scalar_ndof)] = value
+    boundary_values = u_boundary.vec.FV().NumPy()
+    boundary_values[inflow_vertices] = inflow_speed
+    for c in (1, 2):
+        boundary_values[inflow_vertices + c * scalar_ndof] = 0.0
     guess = ng.GridFunction(ns.space)
     if initial is not None:
         guess.components[0].vec.data = initial.velocity_h1.vec
@@ -339,18 +655,91 @@ def solve_flow(mesh: ng.Mesh, scenario: Scenario, meshed_domain, irrigation_ml_m
     else:
         # start from uniform flow: inflow speed everywhere in the blood, still saline
         guess.components[0].Set(ng.CF((inflow_speed, 0, 0)), definedon=mesh.Materials(names.BLOOD))
-    fixed = ~ns.freedofs
-    for i in range(ns.space.ndof):
-        if fixed[i]:
-            guess.vec[i] = ns.boundary.vec[i]
-    if transient is None:
-        info = ns.steady(guess)
-    else:
+    fixed = ~_mask(ns.freedofs)
+    guess.vec.FV().NumPy()[fixed] = ns.boundary.vec.FV().NumPy()[fixed]
+    setup_s = time.perf_counter() - start
+    halves = None
+    if transient is not None:
         info = ns.transient(*transient, initial=guess)
-    momentum_s = time.perf_counter() - start
+    elif settings.mode == "steady":
+        info = ns.steady(guess)
+    elif settings.mode == "transient_mean":
+        linear = None
+        if settings.transient_krylov_max_iterations > 0:
+            method = settings.factorization
+            linear = ReusedFactorization(ns.freedofs, symmetric=False, tolerance=settings.transient_krylov_tolerance,
+                                         max_iterations=settings.transient_krylov_max_iterations, rent_or_buy=True,
+                                         factorise=lambda matrix, free: _factorise(matrix, free, method))
+        info = ns.transient(settings.time_step_s, settings.steps, initial=guess, average_steps=settings.average_steps,
+                            linear=linear)
+        info["converged"] = 1.0  # a mean over a window, not an iteration (see mean_window_change)
+        halves = ns.halves
+    else:
+        raise ValueError(f"unknown flow mode {settings.mode!r}")
+    momentum_s = time.perf_counter() - start - setup_s
 
     # --- divergence-free RT0 projection with exact boundary fluxes
+    projection_start = time.perf_counter()
     flux_space = ng.HDiv(mesh, order=0, RT=True, definedon=FLUID)
+    fluxes = _prescribed_fluxes(mesh, flux_space, profile, rate, axis, inflow_speed, blocked)
+    timings: dict[str, float] = {}
+    velocity = divergence_free_projection(mesh, ns.state.components[0], fluxes, "|".join(NO_SLIP),
+                                          method=settings.projection, timings=timings)
+    projection_s = time.perf_counter() - projection_start
+
+    velocity_h1 = ng.GridFunction(ns.space.components[0], "velocity_p1")
+    velocity_h1.vec.data = ns.state.components[0].vec
+    pressure = ng.GridFunction(ns.space.components[1], "pressure")
+    pressure.vec.data = ns.state.components[1].vec
+    field = FlowField(velocity, velocity_h1, pressure, irrigation_ml_min)
+    field.diagnostics = {
+        **{k: float(v) for k, v in info.items()},
+        **flux_diagnostics(mesh, velocity, tip, axis),
+        "flow_reynolds_catheter": catheter_reynolds(scenario),
+        "irrigation_set_ml_min": irrigation_ml_min,
+        "velocity_dofs": float(ns.space.ndof),
+        "projection_dofs": float(flux_space.ndof),
+        "setup_wall_s": setup_s,
+        "momentum_wall_s": momentum_s,
+        **{f"momentum_{k}": v for k, v in ns.timings.items()},
+        "projection_wall_s": projection_s,
+        **timings,
+    }
+    if halves is not None:
+        # how much the mean still depends on the window: first half vs second half of it,
+        # relative L2 over the fluid and over a ball around the tip
+        ball = tip_ball(mesh, tip, settings.diagnostic_ball_radius_mm * 1e-3)
+        for name, region in (("", None), ("_tip", ball)):
+            field.diagnostics[f"mean_window_change{name}"] = relative_l2_difference(
+                mesh, halves[0].components[0], halves[1].components[0], region) if info["average_steps"] >= 2 else math.nan
+    field.diagnostics["wall_time_s"] = time.perf_counter() - start
+    return field
+
+
+def tip_ball(mesh: ng.Mesh, tip, radius: float) -> ng.CoefficientFunction:
+    """Indicator of the ball of ``radius`` [m] around ``tip``."""
+    rel = ng.CF((ng.x, ng.y, ng.z)) - ng.CF(tuple(tip))
+    return ng.IfPos(radius**2 - rel * rel, 1.0, 0.0)
+
+
+def relative_l2_difference(mesh: ng.Mesh, a: ng.CoefficientFunction, b: ng.CoefficientFunction,
+                           weight: ng.CoefficientFunction | None = None) -> float:
+    """‖a − b‖ / ‖b‖ in L2 over the fluid (times ``weight``, e.g. :func:`tip_ball`)."""
+    w = ng.CF(1.0) if weight is None else weight
+    fluid = mesh.Materials(FLUID)
+    diff = ng.Integrate(w * ng.InnerProduct(a - b, a - b), mesh, definedon=fluid)
+    norm = ng.Integrate(w * ng.InnerProduct(b, b), mesh, definedon=fluid)
+    return math.sqrt(max(diff, 0.0) / max(norm, 1e-300))
+
+
+def _mask(bits: ng.BitArray) -> np.ndarray:
+    return np.array(list(bits), dtype=bool)
+
+
+def _prescribed_fluxes(mesh: ng.Mesh, flux_space: ng.FESpace, profile: ng.CoefficientFunction, rate: float, axis,
+                       inflow_speed: float, blocked) -> dict[int, float]:
+    """RT0 dof → coefficient of the faces with a given flux: the channel inlet (scaled so the
+    discrete flux is exactly ``rate``), the inflow part of the chamber wall, blocked pores (0)."""
     fluxes: dict[int, float] = {}
     boundary_gf = ng.GridFunction(flux_space)
     boundary_gf.Set(profile, ng.BND, definedon=mesh.Boundaries(names.IRRIGATION_INLET))
@@ -370,24 +759,7 @@ def solve_flow(mesh: ng.Mesh, scenario: Scenario, meshed_domain, irrigation_ml_m
     for f, _ in blocked:
         for d in flux_space.GetDofNrs(ng.NodeId(ng.FACE, f)):
             fluxes[d] = 0.0
-    velocity = divergence_free_projection(mesh, ns.state.components[0], fluxes, "|".join(NO_SLIP))
-
-    velocity_h1 = ng.GridFunction(ns.space.components[0], "velocity_p1")
-    velocity_h1.vec.data = ns.state.components[0].vec
-    pressure = ng.GridFunction(ns.space.components[1], "pressure")
-    pressure.vec.data = ns.state.components[1].vec
-    field = FlowField(velocity, velocity_h1, pressure, irrigation_ml_min)
-    field.diagnostics = {
-        **{k: float(v) for k, v in info.items()},
-        **flux_diagnostics(mesh, velocity, tip, axis),
-        "flow_reynolds_catheter": catheter_reynolds(scenario),
-        "irrigation_set_ml_min": irrigation_ml_min,
-        "velocity_dofs": float(ns.space.ndof),
-        "projection_dofs": float(flux_space.ndof),
-        "momentum_wall_s": momentum_s,
-        "wall_time_s": time.perf_counter() - start,
-    }
-    return field
+    return fluxes
 
 
 def flux_diagnostics(mesh: ng.Mesh, velocity: ng.CoefficientFunction, tip, axis) -> dict[str, float]:

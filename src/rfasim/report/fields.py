@@ -36,6 +36,17 @@ def snapshot_fields(run: RunResult, snapshot: Snapshot) -> dict[str, ng.Coeffici
     return fields
 
 
+def flow_fields(run: RunResult) -> dict[str, ng.CoefficientFunction]:
+    """Velocity [m/s] (the divergence-free field that advects heat) and pressure [Pa] of every
+    irrigation phase."""
+    density = run.scenario.flow.density
+    fields: dict[str, ng.CoefficientFunction] = {}
+    for rate, flow in run.flow.items():
+        fields[f"velocity_m_s_irrigation_{rate:g}_ml_min"] = flow.velocity
+        fields[f"pressure_pa_irrigation_{rate:g}_ml_min"] = density * flow.pressure
+    return fields
+
+
 def write_vtk(mesh: ng.Mesh, fields: dict[str, ng.CoefficientFunction], path: Path) -> Path:
     """A ParaView-readable .vtu file of ``fields`` (``path`` without suffix)."""
     ng.VTKOutput(ma=mesh, coefs=list(fields.values()), names=list(fields), filename=str(path), subdivision=0).Do()

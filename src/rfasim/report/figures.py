@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import matplotlib
 
@@ -18,12 +19,16 @@ CATHETER_PARTS = (names.ELECTRODE, names.IRRIGATION, names.THERMISTOR, names.SHA
 
 
 def sample_plane(mesh: ng.Mesh, fields: dict[str, ng.CoefficientFunction], half_width_mm=10.0, below_mm=10.0,
-                 above_mm=6.0, step_mm=0.05) -> dict[str, np.ndarray]:
-    """Fields on the xz-plane through the catheter axis (y = 0); also the subdomain index."""
+                 above_mm=6.0, step_mm=0.05, to_base: Callable[[np.ndarray], np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    """Fields on the xz-plane through the catheter axis (y = 0); also the subdomain index.
+    ``to_base`` maps lab points (n, 3) [m] to the base-mesh points NGSolve locates (a moved mesh:
+    rfasim.geometry.deformed.DeformedDomain.base_points)."""
     x = np.arange(-half_width_mm, half_width_mm + step_mm / 2, step_mm)
     z = np.arange(-below_mm, above_mm + step_mm / 2, step_mm)
     xx, zz = np.meshgrid(x, z)
-    points = mesh(xx.ravel() * 1e-3, np.zeros(xx.size), zz.ravel() * 1e-3)
+    lab = np.column_stack([xx.ravel(), np.zeros(xx.size), zz.ravel()]) * 1e-3
+    base = lab if to_base is None else to_base(lab)
+    points = mesh(base[:, 0], base[:, 1], base[:, 2])
     region_index = {name: float(i) for i, name in enumerate(names.SUBDOMAINS)}
     sampled = {"x_mm": xx, "z_mm": zz, "region": mesh.MaterialCF(region_index, default=-1.0)(points).reshape(xx.shape)}
     for key, cf in fields.items():
@@ -44,8 +49,11 @@ def _draw_catheter(ax, sampled) -> None:
     ax.set_aspect("equal")
 
 
-def temperature_figure(sampled: dict[str, np.ndarray], threshold: float, title: str, path: Path) -> None:
-    """T with the lesion (white) and the 50 °C isotherm (dashed) in the xz-plane."""
+def temperature_figure(sampled: dict[str, np.ndarray], threshold: float, title: str, path: Path,
+                       streamline_starts_mm: np.ndarray | None = None) -> None:
+    """T with the lesion (white) and the 50 °C isotherm (dashed) in the xz-plane; with a sampled
+    in-plane velocity (``velocity_x``, ``velocity_z``), the saline streamlines from
+    ``streamline_starts_mm`` ((n, 2) points (x, z), e.g. the in-plane pore outlets)."""
     fig, ax = plt.subplots(figsize=(7, 5))
     temperature = np.ma.masked_where(catheter_mask(sampled), sampled["temperature_c"])
     image = ax.contourf(sampled["x_mm"], sampled["z_mm"], temperature, levels=np.linspace(37, max(60.0, temperature.max()), 30), cmap="inferno", extend="both")
@@ -54,8 +62,13 @@ def temperature_figure(sampled: dict[str, np.ndarray], threshold: float, title: 
     lesion = np.where(tissue, sampled["lesion_field"], 0.0)
     ax.contour(sampled["x_mm"], sampled["z_mm"], lesion, levels=[threshold], colors="white", linewidths=1.5)
     ax.contour(sampled["x_mm"], sampled["z_mm"], np.where(tissue, sampled["temperature_c"], 0), levels=[50.0], colors="cyan", linewidths=0.8, linestyles="--")
+    if streamline_starts_mm is not None and "velocity_x" in sampled:
+        fluid = np.isin(sampled["region"], [names.SUBDOMAINS.index(n) for n in names.FLUID])
+        ux, uz = (np.where(fluid, sampled[k], 0.0) for k in ("velocity_x", "velocity_z"))
+        ax.streamplot(sampled["x_mm"][0], sampled["z_mm"][:, 0], ux, uz, start_points=streamline_starts_mm,
+                      color="deepskyblue", linewidth=0.8, arrowsize=0.6, density=4, integration_direction="forward")
     _draw_catheter(ax, sampled)
-    ax.set_title(title)
+    ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -68,7 +81,7 @@ def field_figure(sampled: dict[str, np.ndarray], title: str, path: Path) -> None
     image = ax.pcolormesh(sampled["x_mm"], sampled["z_mm"], field, norm=LogNorm(vmin=max(field.min(), field.max() * 1e-3), vmax=field.max()), cmap="viridis", shading="auto")
     fig.colorbar(image, ax=ax, label="|E| [V/m]")
     _draw_catheter(ax, sampled)
-    ax.set_title(title)
+    ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)

@@ -28,17 +28,49 @@ def summary(run: RunResult) -> dict:
         "first_exceedance_s": et.first_exceedance_s,
         "lesion_criterion": f"{run.scenario.lesion.criterion} >= {run.scenario.lesion.threshold:g}",
         "cell_death_model": run.scenario.cell_death.model,
-        "placement": "prescribed indentation (contact mechanics not yet implemented)",
-        "indentation_mm": mm(run.indentation),
+        **placement_summary(run),
         "angle_deg": placement.signed_angle_deg,
-        "contact_force_g_requested": placement.contact_force_g,
-        "blood_flow": "still blood (flow stage not yet implemented)",
+        **flow_summary(run),
         "resolution": run.scenario.mesh.resolution,
         "mesh_elements": run.mesh.ne,
         "mesh_vertices": run.mesh.nv,
         "dofs": run.solver.heat.space.ndof,
         "stages": run.stages.rows,
         "wall_time_s": run.wall_time_s,
+    }
+
+
+def placement_summary(run: RunResult) -> dict:
+    """How the catheter sits: the contact stage's numbers, or the prescribed indentation."""
+    placement = run.scenario.placement
+    if run.contact is None:
+        return {"placement": "prescribed indentation (tissue cut by the catheter, not deformed)",
+                "indentation_mm": mm(run.indentation), "contact_force_g_requested": placement.contact_force_g}
+    c, settings = run.contact, run.scenario.contact
+    return {
+        "placement": f"contact mechanics (push along {settings.push_direction}, force component {settings.force_component})",
+        "indentation_mm": c.indentation_mm,
+        "contact_area_mm2": c.contact_area_mm2,
+        "contact_force_g": c.force_g,
+        "contact_force_g_requested": placement.contact_force_g,
+        "max_penetration_um": c.max_penetration * 1e6,
+        "newton_iterations": c.newton_iterations,
+        "deformed_mesh": run.deformed.diagnostics(),
+    }
+
+
+def flow_summary(run: RunResult) -> dict:
+    """Irrigation flux measured through the pores (RF phase), Re, and each phase's diagnostics."""
+    if not run.flow:
+        return {"blood_flow": "still blood (flow.model = still)"}
+    first = next(iter(run.flow.values()))
+    keep = ("irrigation_flux_ml_min", "mass_imbalance", "converged", "wall_time_s")
+    return {
+        "blood_flow": "Navier–Stokes, one field per irrigation phase",
+        "irrigation_flux_ml_min": first.diagnostics["irrigation_flux_ml_min"],
+        "flow_reynolds_catheter": first.diagnostics["flow_reynolds_catheter"],
+        "flow_phases": {f"{rate:g}_ml_min": {k: field.diagnostics[k] for k in keep if k in field.diagnostics}
+                        for rate, field in run.flow.items()},
     }
 
 
@@ -53,7 +85,14 @@ def timeseries_csv(run: RunResult) -> str:
 
 
 def human_summary(data: dict) -> str:
+    placement = f"indentation {data['indentation_mm']:.3f} mm"
+    if "contact_area_mm2" in data:
+        placement += f", contact area {data['contact_area_mm2']:.2f} mm² at {data['contact_force_g']:.2f} g"
+    flow = data["blood_flow"]
+    if "irrigation_flux_ml_min" in data:
+        flow += f" (pore flux {data['irrigation_flux_ml_min']:.2f} mL/min during RF, Re {data['flow_reynolds_catheter']:.0f})"
     return (
+        f"{placement}; {flow}\n"
         f"lesion ({data['lesion_criterion']}): depth D = {data['depth_mm']:.2f} mm, width W = {data['width_mm']:.2f} mm, "
         f"volume V = {data['volume_mm3']:.1f} mm³, surface width {data['surface_width_mm']:.2f} mm\n"
         f"50 °C isotherm: D = {data['isotherm50_depth_mm']:.2f} mm, W = {data['isotherm50_width_mm']:.2f} mm, "

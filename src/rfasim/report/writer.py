@@ -9,10 +9,14 @@ import shutil
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from rfasim.config import scenario_to_json
+from rfasim.geometry.catheter import pore_outlets
 from rfasim.pipeline import RunResult
 from rfasim.report import figures
-from rfasim.report.fields import snapshot_fields, write_vtk
+from rfasim.report.contact_output import contact_figure, write_contact_vtk
+from rfasim.report.fields import flow_fields, snapshot_fields, write_vtk
 from rfasim.report.summary import summary, timeseries_csv
 
 
@@ -52,19 +56,27 @@ def _write_contents(run: RunResult, folder: Path) -> dict:
     rf_off, final = snapshot_fields(run, et.rf_off), snapshot_fields(run, et.final)
     write_vtk(run.mesh, rf_off, folder / "rf_off")
     write_vtk(run.mesh, final, folder / "final")
-    sampled = figures.sample_plane(
-        run.mesh,
-        {
-            "temperature_c": rf_off["temperature_c"],
-            "electric_field_v_per_m": rf_off["electric_field_v_per_m"],
-            "lesion_field": final["lesion_field"],
-        },
-    )
+    planar = {
+        "temperature_c": rf_off["temperature_c"],
+        "electric_field_v_per_m": rf_off["electric_field_v_per_m"],
+        "lesion_field": final["lesion_field"],
+    }
+    starts = None
+    if run.flow:
+        write_vtk(run.mesh, flow_fields(run), folder / "flow")
+        rf_velocity = next(iter(run.flow.values())).velocity
+        planar |= {"velocity_x": rf_velocity[0], "velocity_z": rf_velocity[2]}
+        outlets = pore_outlets(run.scenario.catheter, run.meshed.tip_centre, run.meshed.axis)
+        starts = outlets[np.abs(outlets[:, 1]) < 1e-9][:, [0, 2]] * 1e3
+    if run.contact is not None:
+        write_contact_vtk(run.contact, folder / "contact")
+        contact_figure(run.contact, folder / "contact_patch.png")
+    sampled = figures.sample_plane(run.mesh, planar, to_base=None if run.deformed is None else run.deformed.base_points)
     angle = run.scenario.placement.signed_angle_deg
     figures.temperature_figure(
         sampled, run.scenario.lesion.threshold,
         f"T at RF off (t = {et.rf_off.time:.0f} s), final lesion (white), 50 °C isotherm (cyan); tilt {angle:g}°",
-        folder / "temperature_lesion.png",
+        folder / "temperature_lesion.png", streamline_starts_mm=starts,
     )
     figures.field_figure(sampled, f"|E| at RF off; tilt {angle:g}°", folder / "electric_field.png")
     figures.timeseries_figure(et.timeseries, folder / "timeseries.png")

@@ -1,0 +1,304 @@
+"""The mesh of the deformed configuration: blood + pressed-in tissue + catheter (issue 3, item 3).
+
+Input: the converged contact state (:class:`rfasim.physics.contact.ContactResult`: the tissue
+displacement u on the contact stage's own block mesh, the catheter position). Output: one
+conforming mesh on which the electrical, thermal and flow problems run, and the reference
+(undeformed) position of every tissue vertex for the lesion metrics.
+
+Construction (docs/contact.md, "Deformed configuration"):
+
+1. **Frame.** The lab frame has the undeformed tissue surface at z = 0 and the tip-sphere centre
+   above the origin; the contact stage's frame is shifted by the tip centre's (x, y).
+2. **Cut.** The catheter is placed at the contact stage's depth δ and the blood–tissue plane is
+   put at z_cut = −(δ − δ_cut), where the capsule surface below the plane has the contact area A
+   (:func:`cut_depth`), so the mesh's tissue–electrode interface has the patch's area (at 0° it
+   is the patch; tilted, the patch is shifted by ~0.1 mm up the shaft side relative to the cut:
+   docs/contact.md). Tissue and blood are cut by the catheter as in the prescribed placement.
+3. **Mesh motion.** Every vertex moves vertically by d: on the tissue top d = s(x, y) − z_cut,
+   where s is the height of the deformed tissue surface X + u(X) (piecewise-linear
+   interpolation of sampled surface points; 0 outside the block); d = 0 on the catheter, the
+   chamber top and the tissue–board interface; elsewhere in blood and tissue d is the
+   harmonic extension  −div(h⁻³ ∇d) = 0  (stiffer where elements are small, so the fine
+   elements near the electrode move almost rigidly), with ∂d/∂n = 0 on the lateral walls
+   (which stay vertical). Where the contact stage puts the surface on the electrode outside the
+   cut (the shaft side when tilted), the vertex stops at BLOOD_FILM of its base gap: a thin
+   blood film instead of a squeezed-shut element. The motion is applied by ``Mesh.SetDeformation``, so the curved
+   (second-order) catheter surfaces are kept. Far from the catheter the surface returns to
+   z = 0: the tissue is T thick and the blood H high there, as in the reference.
+   Every tetrahedron's Jacobian 1 + ∂d/∂z must stay above ``MIN_JACOBIAN``.
+4. **Reference coordinates.** For each tissue vertex at x (lab frame) the reference point X
+   solves X + u(X) = x; fixed-point iteration X ← x − u(X) (|∇u| < 1), to ``INVERSE_TOLERANCE``.
+
+Why a moved mesh rather than a remeshed spline surface: the deformed surface meets the
+electrode tangentially at the rim of the contact patch (a zero-angle blood wedge that no
+tetrahedral mesher can fill); the cut plane gives the wedge a finite angle in the base mesh
+and the motion closes it smoothly, with a checked Jacobian, and keeps the pore/tissue
+sliver handling of the prescribed placement.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import ngsolve as ng
+import numpy as np
+from scipy.interpolate import LinearNDInterpolator
+
+from rfasim.config.schema import Scenario
+from rfasim.geometry import names
+from rfasim.geometry.meshing import RESOLUTIONS, MeshedDomain, generate_mesh
+from rfasim.geometry.tissue import region_vertices
+from rfasim.physics.contact import ContactResult, capsule_signed_distance
+
+#: shallowest cut [m]: keeps the cut plane from grazing the tip when the contact patch is tiny
+MIN_CUT_DEPTH = 20e-6
+#: a tissue-top vertex moved towards the catheter keeps at least this fraction of its gap
+BLOOD_FILM = 0.25
+#: smallest admissible tetrahedron Jacobian of the mesh motion (volume ratio moved / base)
+MIN_JACOBIAN = 0.01
+#: residual of X + u(X) = x at which the reference position counts as found [m]
+INVERSE_TOLERANCE = 1e-9
+INVERSE_MAX_ITERATIONS = 60
+#: spacing of the surface samples of the deformed tissue top, as a fraction of the contact h
+#: (piecewise-linear interpolation error ~ h²/(8R): ~1 µm)
+SURFACE_SAMPLE_FRACTION = 0.2
+#: radius [m] around the tip within which the surface is sampled at that fine spacing (1 mm beyond)
+SURFACE_FINE_RADIUS = 6e-3
+#: u is used within this fraction of the block radius (the block mesh's faceted rim lies inside
+#: the circle); beyond it u ≈ 2 % of δ (docs/contact.md) and is taken as 0
+BLOCK_RADIUS_FRACTION = 0.95
+
+
+class DeformedMeshError(RuntimeError):
+    """The mesh motion inverted elements, or a reference position could not be found."""
+
+
+@dataclass
+class DeformedDomain:
+    """The moved mesh (deformation applied), its motion and the tissue's reference coordinates."""
+
+    meshed: MeshedDomain
+    motion: ng.GridFunction  # vertical vertex motion d [m] (scalar P1); the mesh carries (0, 0, d)
+    reference_points: np.ndarray  # (nv, 3) [m]: reference position of tissue vertices, deformed position of the others
+    cut_depth: float  # δ_cut [m]
+    surface_z: float  # height of the cut plane in the base mesh [m]
+    interface_area: float  # area of the mesh's tissue–electrode(+shaft) interface, deformed [m²]
+    min_jacobian: float
+    inverse_iterations: int
+    inverse_residual: float  # max |X + u(X) − x| over tissue vertices [m]
+
+    def diagnostics(self) -> dict[str, float]:
+        return {
+            "cut_depth_mm": self.cut_depth * 1e3,
+            "mesh_interface_area_mm2": self.interface_area * 1e6,
+            "mesh_min_jacobian": self.min_jacobian,
+            "reference_map_iterations": self.inverse_iterations,
+            "reference_map_residual_um": self.inverse_residual * 1e6,
+        }
+
+    def base_points(self, points: np.ndarray, iterations: int = 8) -> np.ndarray:
+        """Base-mesh points (n, 3) that the motion carries to the lab points ``points`` (point
+        location in NGSolve works on the base mesh): ξ_z = p_z − d(ξ), fixed point."""
+        mesh = self.meshed.mesh
+        base = np.array(points, dtype=float)
+        for _ in range(iterations):
+            values = np.asarray(self.motion(mesh(base[:, 0], base[:, 1], base[:, 2]))).ravel()
+            base[:, 2] = points[:, 2] - values
+        return base
+
+
+def contact_frame_offset(contact: ContactResult) -> np.ndarray:
+    """Lab frame = contact-stage frame minus this vector (the tip centre's horizontal position)."""
+    return np.array([contact.tip_centre[0], contact.tip_centre[1], 0.0])
+
+
+def displaced(contact: ContactResult, points: np.ndarray) -> np.ndarray:
+    """X + u(X) (contact-stage frame) with u = 0 beyond BLOCK_RADIUS_FRACTION of the block radius."""
+    out = np.array(points, dtype=float)
+    inside = np.hypot(out[:, 0], out[:, 1]) < BLOCK_RADIUS_FRACTION * contact.block_radius
+    if inside.any():
+        out[inside] = contact.displaced_positions(out[inside])
+    return out
+
+
+def deformed_surface_samples(contact: ContactResult, spacing: float) -> np.ndarray:
+    """Points X + u(X) (lab frame, (n, 3)) of the deformed tissue top, sampled on a grid of
+    ``spacing`` near the tip (1 mm beyond) and on the block's rim."""
+    offset = contact_frame_offset(contact)
+    radius = BLOCK_RADIUS_FRACTION * contact.block_radius
+    fine = np.arange(-SURFACE_FINE_RADIUS, SURFACE_FINE_RADIUS + spacing / 2, spacing)
+    coarse = np.arange(-radius, radius + 0.5e-3, 1e-3)
+    samples = []
+    for ticks in (fine, coarse):
+        x, y = np.meshgrid(ticks + offset[0], ticks + offset[1])
+        samples.append(np.column_stack([x.ravel(), y.ravel()]))
+    xy = np.vstack(samples)
+    xy = xy[np.hypot(xy[:, 0], xy[:, 1]) < radius * (1 - 1e-6)]
+    rim = np.linspace(0, 2 * math.pi, 720, endpoint=False)
+    xy = np.vstack([xy, radius * (1 - 1e-6) * np.column_stack([np.cos(rim), np.sin(rim)])])
+    return displaced(contact, np.column_stack([xy, np.zeros(len(xy))])) - offset
+
+
+def surface_height(samples: np.ndarray) -> LinearNDInterpolator:
+    """s(x, y): piecewise-linear height of the deformed tissue top through ``samples`` (0 beyond)."""
+    return LinearNDInterpolator(samples[:, :2], samples[:, 2], fill_value=0.0)
+
+
+def capsule_area_below(depth: float, radius: float, axis, length: float = 40e-3) -> float:
+    """Area of the capsule surface (hemispherical tip + a cylinder of ``length`` up the axis)
+    less than ``depth`` above its lowest point (tilt in [0°, 90°]), by midpoint quadrature."""
+    axis = np.asarray(axis, dtype=float)
+    tilt = math.acos(np.clip(axis[2], -1.0, 1.0))
+    n = 1000
+    phi = (np.arange(n) + 0.5) * 2 * math.pi / n
+    polar = (np.arange(n) + 0.5) * (math.pi / 2) / n  # from the tip (−axis) to the equator
+    # height above the tip-sphere centre of a surface point; the lowest point is at −radius
+    p, f = np.meshgrid(polar, phi)
+    height = radius * (-np.cos(p) * math.cos(tilt) + np.sin(p) * np.cos(f) * math.sin(tilt))
+    area = np.sum((height + radius < depth) * radius**2 * np.sin(p)) * (math.pi / 2 / n) * (2 * math.pi / n)
+    if tilt > 0:
+        length = min(length, (depth + radius) / max(math.cos(tilt), 1e-12))  # beyond: all above depth
+        t = (np.arange(n) + 0.5) * length / n
+        tt, ff = np.meshgrid(t, phi)
+        height = tt * math.cos(tilt) + radius * np.cos(ff) * math.sin(tilt)
+        area += np.sum(height + radius < depth) * radius * (length / n) * (2 * math.pi / n)
+    return float(area)
+
+
+def cut_depth(contact: ContactResult, radius: float) -> float:
+    """δ_cut: the depth of the horizontal cut whose capsule interface has the contact area A
+    (bisection on :func:`capsule_area_below`), clamped to [MIN_CUT_DEPTH, δ]."""
+    lo, hi = 0.0, contact.indentation
+    if capsule_area_below(hi, radius, contact.axis) <= contact.contact_area:
+        return hi
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if capsule_area_below(mid, radius, contact.axis) < contact.contact_area:
+            lo = mid
+        else:
+            hi = mid
+    return max(0.5 * (lo + hi), MIN_CUT_DEPTH)
+
+
+def _boundary_vertices(mesh: ng.Mesh, boundaries: set[str]) -> np.ndarray:
+    ngmesh = mesh.ngmesh
+    faces = [i for i, fd in enumerate(ngmesh.FaceDescriptors(), start=1) if fd.bcname in boundaries]
+    surface = ngmesh.Elements2D().NumPy()
+    return np.unique(surface["nodes"][np.isin(surface["index"], faces), :3].astype(np.int64) - 1)
+
+
+def _limit_to_blood_film(base: np.ndarray, moved: np.ndarray, centre, axis, radius: float) -> np.ndarray:
+    """Shorten each vertex motion so that the gap to the catheter keeps at least BLOOD_FILM of
+    its base value (a vertex that the contact stage puts on the electrode stops just below it):
+    bisection on the motion fraction t with g(base + t Δ) = BLOOD_FILM · g(base)."""
+    floor = BLOOD_FILM * capsule_signed_distance(base, centre, axis, radius)
+    short = capsule_signed_distance(moved, centre, axis, radius) < floor
+    if not short.any():
+        return moved
+    lo, hi = np.zeros(short.sum()), np.ones(short.sum())
+    start, step = base[short], moved[short] - base[short]
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        clear = capsule_signed_distance(start + mid[:, None] * step, centre, axis, radius) >= floor[short]
+        lo, hi = np.where(clear, mid, lo), np.where(clear, hi, mid)
+    out = moved.copy()
+    out[short] = start + lo[:, None] * step
+    return out
+
+
+def _harmonic_motion(mesh: ng.Mesh, top_vertices: np.ndarray, top_motion: np.ndarray) -> ng.GridFunction:
+    """Scalar P1 d: given on the tissue top, 0 on every other non-lateral boundary of blood and
+    tissue and outside them, −div(h⁻³∇d) = 0 in blood ∪ tissue (module doc, step 3)."""
+    moving = f"{names.BLOOD}|{names.TISSUE}"
+    sliding = {names.BLOOD_LATERAL, names.TISSUE_LATERAL}
+    fixed = "|".join(sorted(set(mesh.GetBoundaries()) - sliding))
+    space = ng.H1(mesh, order=1, dirichlet=fixed)
+    free = space.FreeDofs()
+    inside = np.zeros(mesh.nv, dtype=bool)
+    for region in (names.BLOOD, names.TISSUE):
+        inside[region_vertices(mesh, region)] = True
+    for dof in np.flatnonzero(~inside):
+        free[int(dof)] = False
+    d, v = space.TnT()
+    form = ng.BilinearForm(space, symmetric=True)
+    form += ng.specialcf.mesh_size ** -3 * ng.grad(d) * ng.grad(v) * ng.dx(definedon=mesh.Materials(moving))
+    form.Assemble()
+    motion = ng.GridFunction(space, "mesh_motion_m")
+    motion.vec.FV().NumPy()[top_vertices] = top_motion
+    residual = motion.vec.CreateVector()
+    residual.data = -form.mat * motion.vec
+    motion.vec.data += form.mat.Inverse(free, inverse="sparsecholesky") * residual
+    return motion
+
+
+def min_jacobian(mesh: ng.Mesh, vertical_motion: np.ndarray) -> tuple[float, np.ndarray]:
+    """Smallest 1 + ∂d/∂z over all (straight-sided) tetrahedra for the P1 vertical motion, and
+    the centroid [m] of that tetrahedron."""
+    points = np.asarray(mesh.ngmesh.Coordinates())
+    tets = mesh.ngmesh.Elements3D().NumPy()["nodes"][:, :4].astype(np.int64) - 1
+    edges = points[tets[:, 1:]] - points[tets[:, :1]]
+    jumps = vertical_motion[tets[:, 1:]] - vertical_motion[tets[:, :1]]
+    jacobians = 1.0 + np.linalg.solve(edges, jumps[..., None])[:, 2, 0]
+    worst = int(np.argmin(jacobians))
+    return float(jacobians[worst]), points[tets[worst]].mean(axis=0)
+
+
+def reference_positions(contact: ContactResult, lab_points: np.ndarray) -> tuple[np.ndarray, int, float]:
+    """X (lab frame) with X + u(X) = x for tissue points ``lab_points`` (n, 3): fixed point."""
+    offset = contact_frame_offset(contact)
+    target = lab_points + offset
+    reference = target.copy()
+    residual = math.inf
+    for iteration in range(1, INVERSE_MAX_ITERATIONS + 1):
+        mismatch = displaced(contact, reference) - target
+        residual = float(np.abs(mismatch).max()) if len(mismatch) else 0.0
+        if residual < INVERSE_TOLERANCE:
+            return reference - offset, iteration, residual
+        reference -= mismatch
+    raise DeformedMeshError(
+        f"reference positions of the tissue not found: residual {residual * 1e6:.3f} µm after {INVERSE_MAX_ITERATIONS} iterations"
+    )
+
+
+def deformed_mesh(scenario: Scenario, contact: ContactResult) -> DeformedDomain:
+    """The mesh of blood + deformed tissue + catheter for ``contact`` (module doc, steps 1–4).
+    Call inside ``ng.TaskManager()``."""
+    radius = scenario.catheter.si("diameter_mm") / 2
+    depth = contact.indentation
+    spacing = SURFACE_SAMPLE_FRACTION * RESOLUTIONS[scenario.mesh.resolution].contact_h_mm * 1e-3
+    samples = deformed_surface_samples(contact, spacing)
+    cut = cut_depth(contact, radius)
+    surface_z = -(depth - cut)
+    placed = scenario.model_copy(update={"placement": scenario.placement.model_copy(update={"indentation_mm": depth * 1e3})})
+    meshed = generate_mesh(placed, surface_z)
+    mesh = meshed.mesh
+
+    height = surface_height(samples)
+    points = np.asarray(mesh.ngmesh.Coordinates())
+    top = _boundary_vertices(mesh, {names.TISSUE_TOP})
+    on_catheter = set(_boundary_vertices(mesh, {names.ELECTRODE_TISSUE, names.SHAFT_TISSUE, names.PORE_OUTLET}).tolist())
+    top = np.array([v for v in top if v not in on_catheter], dtype=np.int64)
+    moved = points[top].copy()
+    moved[:, 2] = height(moved[:, 0], moved[:, 1])
+    moved = _limit_to_blood_film(points[top], moved, meshed.tip_centre, meshed.axis, radius)
+    motion = _harmonic_motion(mesh, top, moved[:, 2] - points[top, 2])
+
+    values = motion.vec.FV().NumPy()[: mesh.nv].copy()
+    jacobian, where = min_jacobian(mesh, values)
+    if not jacobian > MIN_JACOBIAN:
+        raise DeformedMeshError(
+            f"moving the mesh onto the deformed tissue surface degenerates an element (Jacobian {jacobian:.3f} "
+            f"< {MIN_JACOBIAN} at x, y, z = {', '.join(f'{c * 1e3:.2f}' for c in where)} mm); try a finer mesh resolution"
+        )
+    deformation = ng.GridFunction(ng.VectorH1(mesh, order=1), "mesh_deformation")
+    deformation.components[2].vec.FV().NumPy()[:] = values
+    mesh.SetDeformation(deformation)
+
+    lab = points.copy()
+    lab[:, 2] += values
+    tissue = region_vertices(mesh, names.TISSUE)
+    reference = lab.copy()
+    reference[tissue], iterations, residual = reference_positions(contact, lab[tissue])
+    interface = ng.Integrate(1, mesh, ng.BND, definedon=mesh.Boundaries(f"{names.ELECTRODE_TISSUE}|{names.SHAFT_TISSUE}"))
+    return DeformedDomain(meshed, motion, reference, cut, surface_z, float(interface), jacobian, iterations, residual)

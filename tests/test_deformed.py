@@ -1,0 +1,107 @@
+"""The mesh of the deformed configuration (geometry/deformed.py), coarse, 10 g at 0°."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import ngsolve as ng
+import numpy as np
+import pytest
+
+from rfasim.geometry import deformed, names
+from rfasim.geometry.tissue import region_vertices
+from rfasim.lesion import measure_lesion
+from rfasim.physics.contact import capsule_signed_distance, solve_contact
+from rfasim.pipeline import contact_settings
+from tests.conftest import scenario
+
+RADIUS = 2.33e-3 / 2
+
+
+@functools.lru_cache(maxsize=None)
+def _case():
+    sc = scenario(placement={"method": "mechanics", "contact_force_g": 10.0})
+    with ng.TaskManager():
+        _, contact = solve_contact(sc, contact_settings(sc))
+        domain = deformed.deformed_mesh(sc, contact)
+    return sc, contact, domain
+
+
+@pytest.mark.parametrize("depth_mm", [0.1, 0.4, 0.9])
+def test_capsule_area_below_a_plane_matches_closed_forms(depth_mm):
+    d = depth_mm * 1e-3
+    assert deformed.capsule_area_below(d, RADIUS, (0, 0, 1)) == pytest.approx(2 * math.pi * RADIUS * d, rel=0.01)
+    # lying flat (90°): half a sphere cap (2πRd / 2) + a cylinder strip of width 2R·acos(1 − d/R) along 40 mm
+    lying = math.pi * RADIUS * d + 2 * RADIUS * math.acos(1 - d / RADIUS) * 40e-3
+    assert deformed.capsule_area_below(d, RADIUS, (1, 0, 0)) == pytest.approx(lying, rel=0.01)
+
+
+def test_the_mesh_interface_has_the_contact_area_and_no_element_degenerates():
+    _, contact, domain = _case()
+    assert domain.interface_area == pytest.approx(contact.contact_area, rel=0.05)
+    assert domain.min_jacobian > deformed.MIN_JACOBIAN
+    assert domain.cut_depth < contact.indentation
+
+
+def test_the_moved_tissue_surface_is_the_contact_stage_surface():
+    sc, contact, domain = _case()
+    mesh = domain.meshed.mesh
+    points = np.asarray(mesh.ngmesh.Coordinates()).copy()
+    points[:, 2] += domain.motion.vec.FV().NumPy()[: mesh.nv]
+    def vertices(boundary):
+        return {v.nr for el in mesh.Elements(ng.BND) if el.mat == boundary for v in el.vertices}
+
+    patch = vertices(names.ELECTRODE_TISSUE)
+    top = sorted(vertices(names.TISSUE_TOP) - patch)
+    # far from the catheter the tissue surface is back at z = 0 (the slab is T thick again)
+    far = [v for v in top if np.hypot(*points[v, :2]) > 20e-3]
+    assert np.abs(points[far, 2]).max() < 1e-6
+    # near it, on the displaced surface X + u(X) of the contact stage: reference points on z = 0
+    # (to the piecewise-linear sampling of the surface: within 1 % of the indentation)
+    near = [v for v in top if np.hypot(*points[v, :2]) < 5e-3]
+    assert np.abs(domain.reference_points[near, 2]).max() < 0.01 * contact.indentation
+    # the mesh's contact patch lies on the contact stage's surface too, up to where the real
+    # surface leaves the electrode tangentially at the rim (docs/deformed.md)
+    assert np.abs(domain.reference_points[sorted(patch), 2]).max() < 0.03 * contact.indentation
+    # and nowhere inside the electrode
+    gaps = capsule_signed_distance(points[top], domain.meshed.tip_centre, domain.meshed.axis, RADIUS)
+    assert gaps.min() > -1e-9
+
+
+def test_reference_positions_invert_the_displacement():
+    _, contact, domain = _case()
+    mesh = domain.meshed.mesh
+    tissue = region_vertices(mesh, names.TISSUE)
+    assert domain.inverse_residual < deformed.INVERSE_TOLERANCE
+    reference = domain.reference_points[tissue]
+    lab = np.asarray(mesh.ngmesh.Coordinates())[tissue].copy()
+    lab[:, 2] += domain.motion.vec.FV().NumPy()[tissue]
+    offset = deformed.contact_frame_offset(contact)
+    assert np.abs(deformed.displaced(contact, reference + offset) - offset - lab).max() < 1e-8
+    assert reference[:, 2].max() < 0.03 * contact.indentation  # below the reference top z = 0 (to the rim, above)
+    # incompressible-ish tissue: the deformed tissue volume equals the reference slab's within 0.1 %
+    sc = _case()[0]
+    slab = math.pi * sc.domain.si("radius_mm") ** 2 * sc.domain.si("tissue_thickness_mm")
+    assert ng.Integrate(1, mesh, definedon=mesh.Materials(names.TISSUE)) == pytest.approx(slab, rel=1e-3)
+
+
+def test_lesion_metrics_use_the_reference_coordinates():
+    """A field that is a half ball of radius 3 mm in *reference* coordinates measures as one."""
+    _, contact, domain = _case()
+    mesh = domain.meshed.mesh
+    tissue = region_vertices(mesh, names.TISSUE)
+    tets = np.asarray(mesh.ngmesh.Elements3D().NumPy()["nodes"][:, :4], dtype=np.int64) - 1
+    tets = tets[np.all(np.isin(tets, tissue), axis=1)]
+    values = np.zeros(mesh.nv)
+    values[tissue] = 3e-3 - np.linalg.norm(domain.reference_points[tissue], axis=1)
+    metrics = measure_lesion(domain.reference_points, tets, values, 0.0, np.zeros((0, 3), dtype=np.int64))
+    assert metrics.depth == pytest.approx(3e-3, rel=0.03)
+    assert metrics.volume == pytest.approx(2 / 3 * math.pi * 3e-3**3, rel=0.05)
+
+
+def test_an_inverting_motion_is_refused_with_its_location(monkeypatch):
+    sc, contact, _ = _case()
+    monkeypatch.setattr(deformed, "MIN_JACOBIAN", 0.9999)
+    with ng.TaskManager(), pytest.raises(deformed.DeformedMeshError, match=r"Jacobian .* at x, y, z = "):
+        deformed.deformed_mesh(sc, contact)
