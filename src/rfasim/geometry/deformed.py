@@ -47,8 +47,8 @@ from scipy.interpolate import LinearNDInterpolator
 
 from rfasim.config.schema import Scenario
 from rfasim.geometry import names
-from rfasim.geometry.meshing import RESOLUTIONS, MeshedDomain, generate_mesh
-from rfasim.geometry.tissue import region_vertices
+from rfasim.geometry.meshing import RESOLUTIONS, MeshedDomain, generate_mesh, vertex_positions
+from rfasim.geometry.tissue import boundary_vertices, region_vertices
 from rfasim.physics.contact import ContactResult, capsule_signed_distance
 
 #: shallowest cut [m]: keeps the cut plane from grazing the tip when the contact patch is tiny
@@ -181,13 +181,6 @@ def cut_depth(contact: ContactResult, radius: float) -> float:
     return max(0.5 * (lo + hi), MIN_CUT_DEPTH)
 
 
-def _boundary_vertices(mesh: ng.Mesh, boundaries: set[str]) -> np.ndarray:
-    ngmesh = mesh.ngmesh
-    faces = [i for i, fd in enumerate(ngmesh.FaceDescriptors(), start=1) if fd.bcname in boundaries]
-    surface = ngmesh.Elements2D().NumPy()
-    return np.unique(surface["nodes"][np.isin(surface["index"], faces), :3].astype(np.int64) - 1)
-
-
 def _limit_to_blood_film(base: np.ndarray, moved: np.ndarray, centre, axis, radius: float) -> np.ndarray:
     """Shorten each vertex motion so that the gap to the catheter keeps at least BLOOD_FILM of
     its base value (a vertex that the contact stage puts on the electrode stops just below it):
@@ -276,9 +269,8 @@ def deformed_mesh(scenario: Scenario, contact: ContactResult) -> DeformedDomain:
 
     height = surface_height(samples)
     points = np.asarray(mesh.ngmesh.Coordinates())
-    top = _boundary_vertices(mesh, {names.TISSUE_TOP})
-    on_catheter = set(_boundary_vertices(mesh, {names.ELECTRODE_TISSUE, names.SHAFT_TISSUE, names.PORE_OUTLET}).tolist())
-    top = np.array([v for v in top if v not in on_catheter], dtype=np.int64)
+    top = np.setdiff1d(boundary_vertices(mesh, names.TISSUE_TOP),
+                       boundary_vertices(mesh, names.ELECTRODE_TISSUE, names.SHAFT_TISSUE, names.PORE_OUTLET))
     moved = points[top].copy()
     moved[:, 2] = height(moved[:, 0], moved[:, 1])
     moved = _limit_to_blood_film(points[top], moved, meshed.tip_centre, meshed.axis, radius)
@@ -295,8 +287,7 @@ def deformed_mesh(scenario: Scenario, contact: ContactResult) -> DeformedDomain:
     deformation.components[2].vec.FV().NumPy()[:] = values
     mesh.SetDeformation(deformation)
 
-    lab = points.copy()
-    lab[:, 2] += values
+    lab = vertex_positions(mesh)
     tissue = region_vertices(mesh, names.TISSUE)
     reference = lab.copy()
     reference[tissue], iterations, residual = reference_positions(contact, lab[tissue])

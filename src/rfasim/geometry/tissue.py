@@ -27,6 +27,14 @@ def region_vertices(mesh: ng.Mesh, region: str) -> np.ndarray:
     return np.unique(region_tets(mesh, region))
 
 
+def boundary_vertices(mesh: ng.Mesh, *boundaries: str) -> np.ndarray:
+    """Sorted indices of the vertices of the surface elements of the named boundaries."""
+    ngmesh = mesh.ngmesh
+    faces = [i for i, fd in enumerate(ngmesh.FaceDescriptors(), start=1) if fd.bcname in boundaries]
+    surface = ngmesh.Elements2D().NumPy()
+    return np.unique(surface["nodes"][np.isin(surface["index"], faces), :3].astype(np.int64) - 1)
+
+
 @dataclass(frozen=True)
 class TissueTopology:
     """Reference coordinates of all mesh vertices [m], tissue tetrahedra and upper-surface triangles."""

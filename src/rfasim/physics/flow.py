@@ -42,6 +42,7 @@ import numpy as np
 from rfasim.config.schema import Scenario
 from rfasim.geometry import names
 from rfasim.geometry.meshing import vertex_positions
+from rfasim.geometry.tissue import boundary_vertices
 
 from rfasim.physics.fem import ReusedFactorization
 
@@ -564,14 +565,6 @@ def _boundary_faces(mesh: ng.Mesh, boundary: str) -> list[tuple[int, np.ndarray]
     return faces
 
 
-def _boundary_vertices(mesh: ng.Mesh, boundary: str) -> np.ndarray:
-    vertices = set()
-    for el in mesh.Elements(ng.BND):
-        if el.mat == boundary:
-            vertices.update(v.nr for v in el.vertices)
-    return np.array(sorted(vertices), dtype=np.int64)
-
-
 def _blocked_pore_faces(mesh: ng.Mesh) -> list[tuple[int, list[int]]]:
     """(face number, vertices) of pore outlets that open onto tissue (possible when the
     catheter is tilted or pressed in): walls for the flow, not outlets."""
@@ -630,7 +623,7 @@ def solve_flow(mesh: ng.Mesh, scenario: Scenario, meshed_domain, irrigation_ml_m
     points = mesh.ngmesh.Coordinates()
 
     # --- momentum (P1/P1 stabilised); inflow part of the lateral wall held strongly
-    lateral = _boundary_vertices(mesh, names.BLOOD_LATERAL)
+    lateral = boundary_vertices(mesh, names.BLOOD_LATERAL)
     inflow_vertices = lateral[points[lateral, 0] < 0]
     blocked = _blocked_pore_faces(mesh)
     blocked_vertices = np.array(sorted({v for _, vs in blocked for v in vs}), dtype=np.int64)
