@@ -48,7 +48,13 @@ def supg_weight(velocity: ng.CoefficientFunction, rho_c, conductivity, dt: float
 
 
 class HeatSolver:
-    """One implicit time step of the bioheat equation on a fixed mesh."""
+    """One implicit time step of the bioheat equation on a fixed mesh.
+
+    The bilinear form is built once: its coefficients read the lagged field Tⁿ (copied into
+    :attr:`lagged` each step) and 1/Δt (a Parameter). With a velocity, τ and the
+    shock-capturing diffusion are element-wise constants (their element means, set from Tⁿ at
+    each step): the per-point SUPG weight cost ~half of every assembly, and SUPG's τ is an
+    element quantity anyway (it carries h)."""
 
     def __init__(
         self,
@@ -60,8 +66,12 @@ class HeatSolver:
         velocity: ng.CoefficientFunction | None = None,
         stabilised: bool = True,
         shock_capturing: float = 0.5,
+        advected_region: str | None = None,
     ):
         self.mesh = mesh
+        #: the subdomains where the velocity can be non-zero (None: all); the advective and
+        #: stabilisation terms are integrated there only
+        self.advected_region = advected_region
         self.space = ng.H1(mesh, order=order, dirichlet=dirichlet)
         self.heat_capacity = heat_capacity
         self.conductivity = conductivity
@@ -69,7 +79,61 @@ class HeatSolver:
         self.stabilised = stabilised  # SUPG on the advection (only used with a velocity)
         #: β of the lagged crosswind/shock-capturing diffusion β·h·ρc|w·∇Tⁿ|/|∇Tⁿ| (0: off)
         self.shock_capturing = shock_capturing
-        self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=velocity is None)
+        # The lagged shock capturing moves the advected matrix enough that an old factorization
+        # preconditions GMRes poorly (~25 iterations at medium): refactorizing every step was
+        # 2.5x faster there, rent-or-buy within 10 % of that and safe where factors are dear.
+        self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=velocity is None, rent_or_buy=velocity is not None)
+        self.lagged = ng.GridFunction(self.space, "lagged temperature")
+        self._inverse_dt = ng.Parameter(1.0)
+        bonus = curved_quadrature_bonus(mesh)
+        self._dx = ng.dx(bonus_intorder=bonus)
+        region = None if advected_region is None else mesh.Materials(advected_region)
+        self._dx_advected = ng.dx(bonus_intorder=bonus, definedon=region)
+        self._element_coefficients: list[tuple[ng.GridFunction, ng.CoefficientFunction]] = []
+        self._rho_c = heat_capacity(self.lagged)
+        self._k = conductivity(self.lagged)
+        self._tau = self._element_constant(self._supg_weight()) if self._advects_stabilised else ng.CF(0.0)
+        self.form = self._bilinear_form()
+
+    @property
+    def _advects_stabilised(self) -> bool:
+        return self.velocity is not None and self.stabilised
+
+    def _element_constant(self, coefficient: ng.CoefficientFunction) -> ng.GridFunction:
+        """A piecewise-constant field holding the element means of ``coefficient`` (refreshed each step)."""
+        region = {} if self.advected_region is None else {"definedon": self.advected_region}
+        field = ng.GridFunction(ng.L2(self.mesh, order=0, **region))
+        self._element_coefficients.append((field, coefficient))
+        return field
+
+    def _supg_weight(self) -> ng.CoefficientFunction:
+        return supg_weight(self.velocity, self._rho_c, self._k, 1 / self._inverse_dt)
+
+    def _crosswind_diffusion(self) -> ng.CoefficientFunction:
+        """β ξ(Pe) h ρc |w·∇Tⁿ| / |∇Tⁿ| [W/(mK)]."""
+        w, gradient = self.velocity, ng.grad(self.lagged)
+        norm = ng.sqrt(gradient * gradient + 1e-12)
+        _, switch = _speed_and_peclet_switch(w, self._rho_c, self._k)
+        h = ng.specialcf.mesh_size
+        return self.shock_capturing * switch * h * self._rho_c * ng.sqrt((w * gradient) ** 2 + 1e-30) / norm
+
+    def _bilinear_form(self) -> ng.BilinearForm:
+        u, v = self.space.TnT()
+        rho_c, k = self._rho_c, self._k
+        form = ng.BilinearForm(self.space, symmetric=self.velocity is None)
+        form += (rho_c * self._inverse_dt * u * v + k * ng.grad(u) * ng.grad(v)).Compile() * self._dx
+        if self.velocity is not None:
+            w = self.velocity
+            advective = rho_c * (w * ng.grad(u)) * v
+            residual = rho_c * (u * self._inverse_dt + w * ng.grad(u))
+            if self.space.globalorder > 1:
+                hesse = u.Operator("hesse")
+                residual = residual - k * sum(hesse[i, i] for i in range(self.mesh.dim))
+            advective += self._tau * residual * (w * ng.grad(v))
+            if self._advects_stabilised and self.shock_capturing > 0:
+                advective += self._element_constant(self._crosswind_diffusion()) * ng.grad(u) * ng.grad(v)
+            form += advective.Compile() * self._dx_advected
+        return form
 
     def new_field(self, value: float) -> ng.GridFunction:
         field = ng.GridFunction(self.space, "temperature")
@@ -84,44 +148,24 @@ class HeatSolver:
         boundary_values: ng.CoefficientFunction,
     ) -> ng.GridFunction:
         """Tⁿ⁺¹ from Tⁿ = ``previous``; ``boundary_values`` gives T_D on the Dirichlet boundaries."""
-        rho_c = self.heat_capacity(previous)
-        k = self.conductivity(previous)
-        u, v = self.space.TnT()
-        symmetric = self.velocity is None
-        form = ng.BilinearForm(self.space, symmetric=symmetric)
-        dx = ng.dx(bonus_intorder=curved_quadrature_bonus(self.mesh))
-        bilinear = rho_c / dt * u * v + k * ng.grad(u) * ng.grad(v)
-        load = (rho_c / dt * previous + source) * v
-        if self.velocity is not None:
-            w = self.velocity
-            bilinear += rho_c * (w * ng.grad(u)) * v
-            tau = supg_weight(w, rho_c, k, dt) if self.stabilised else ng.CF(0.0)
-            streamline = w * ng.grad(v)
-            residual = rho_c * (u / dt + w * ng.grad(u))
-            if self.space.globalorder > 1:
-                hesse = u.Operator("hesse")
-                dim = self.mesh.dim
-                residual = residual - k * sum(hesse[i, i] for i in range(dim))
-            bilinear += tau * residual * streamline
-            if self.stabilised and self.shock_capturing > 0:
-                gradient = ng.grad(previous)
-                norm = ng.sqrt(gradient * gradient + 1e-12)
-                _, switch = _speed_and_peclet_switch(w, rho_c, k)
-                h = ng.specialcf.mesh_size
-                extra = self.shock_capturing * switch * h * rho_c * ng.sqrt((w * gradient) ** 2 + 1e-30) / norm
-                bilinear += extra * ng.grad(u) * ng.grad(v)
-            load += tau * (rho_c / dt * previous + source) * streamline
-        form += bilinear.Compile() * dx
+        self.lagged.vec.data = previous.vec
+        self._inverse_dt.Set(1 / dt)
+        for field, coefficient in self._element_coefficients:
+            field.Set(coefficient)
+        self.form.Assemble()
+        v = self.space.TestFunction()
+        heat = self._rho_c * self._inverse_dt * self.lagged + source
         linear = ng.LinearForm(self.space)
-        linear += load.Compile() * dx
-        form.Assemble()
+        linear += (heat * v).Compile() * self._dx
+        if self._advects_stabilised:
+            linear += (self._tau * heat * (self.velocity * ng.grad(v))).Compile() * self._dx_advected
         linear.Assemble()
 
         following = ng.GridFunction(self.space, "temperature")
         following.Set(boundary_values, ng.BND)
         rhs = linear.vec.CreateVector()
-        rhs.data = linear.vec - form.mat * following.vec
-        following.vec.data += self.linear.solve(form.mat, rhs)
+        rhs.data = linear.vec - self.form.mat * following.vec
+        following.vec.data += self.linear.solve(self.form.mat, rhs)
         if not np.all(np.isfinite(following.vec.FV().NumPy())):
             raise FloatingPointError("bioheat step produced non-finite temperatures")
         return following

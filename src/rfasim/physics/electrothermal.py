@@ -127,6 +127,7 @@ class ElectroThermal:
         self.heat = HeatSolver(
             mesh, order, dirichlet, piecewise("heat_capacity"), piecewise("thermal_conductivity"),
             None if self.advecting is None else self.advecting.field, shock_capturing=scenario.thermal.shock_capturing,
+            advected_region="|".join(names.FLUID),
         )
         thermal = scenario.thermal
         self.boundary_temperature = mesh.BoundaryCF(
