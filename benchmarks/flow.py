@@ -8,6 +8,11 @@ development machine is shared; timings are only comparable at similar load). Usa
     .venv/bin/python benchmarks/flow.py --resolution medium --mode transient_mean
     .venv/bin/python benchmarks/flow.py --resolution coarse medium --mode steady transient_mean
     .venv/bin/python benchmarks/flow.py --resolution coarse --mode transient_mean --steps 60 --average-steps 30
+    .venv/bin/python benchmarks/flow.py --resolution medium --stage
+
+``--stage`` times the pipeline's whole flow stage instead (`rfasim.pipeline.solve_flow_phases`:
+every irrigation phase of the default protocol with the scenario's [flow] settings); the row then
+shows the sums over the phases and the pore flux of the first.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ def run_one(args: argparse.Namespace) -> dict:
     from rfasim.config import build_scenario
     from rfasim.geometry.meshing import generate_mesh
     from rfasim.physics.flow import FlowSolverSettings, solve_flow
+    from rfasim.pipeline import flow_settings, solve_flow_phases
 
     ng.SetNumThreads(args.threads)
     resolution = args.resolution[0]
@@ -58,11 +64,22 @@ def run_one(args: argparse.Namespace) -> dict:
     load_before = os.getloadavg()
     start, cpu = time.perf_counter(), time.process_time()
     with ng.TaskManager():
-        flow = solve_flow(meshed.mesh, scenario, meshed, args.rate, settings=settings)
+        if args.stage:
+            phases = solve_flow_phases(scenario, meshed)
+        else:
+            phases = {args.rate: solve_flow(meshed.mesh, scenario, meshed, args.rate, settings=settings)}
     wall = time.perf_counter() - start
-    d = flow.diagnostics
+    d = dict(next(iter(phases.values())).diagnostics)
+    if args.stage:
+        settings = flow_settings(scenario, later_phase=False)
+        for key in ("momentum_assembly_s", "momentum_linear_solve_s", "projection_wall_s", "wall_time_s",
+                    "factorizations", "krylov_iterations"):
+            d[key] = sum(flow.diagnostics[key] for flow in phases.values())
+        d["phases"] = {str(rate): flow.diagnostics for rate, flow in phases.items()}
+        d["wall_time_s"] = wall  # the whole stage, with its set-up
     return {
-        "date": datetime.now().strftime("%Y-%m-%d %H:%M"), "resolution": resolution, "mode": settings.mode,
+        "date": datetime.now().strftime("%Y-%m-%d %H:%M"), "resolution": resolution,
+        "mode": "whole stage: " + ", ".join(f"{rate:g}" for rate in phases) + " mL/min" if args.stage else settings.mode,
         "settings": dataclasses.asdict(settings), "elements": meshed.mesh.ne, "wall_s": wall,
         "cpu_s": time.process_time() - cpu, "load_before": load_before, "load_after": os.getloadavg(),
         "rss_before_mib": rss_before, "peak_rss_mib": _rss_mib("VmHWM"), **d,
@@ -71,7 +88,11 @@ def run_one(args: argparse.Namespace) -> dict:
 
 def row(r: dict) -> str:
     s = r["settings"]
-    if r["mode"] == "steady":
+    if r["mode"].startswith("whole stage"):
+        phases = list(r["phases"].values())
+        what = r["mode"] + " (" + " + ".join(f"{int(p['steps'])}" for p in phases) + " steps)"
+        mean = f"{phases[0]['mean_window_change_tip']:.1e}"
+    elif r["mode"] == "steady":
         what = f"steady, {int(r['iterations'])} Picard its"
         mean = ""
     else:
@@ -104,6 +125,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int)
     parser.add_argument("--average-steps", dest="average_steps", type=int)
     parser.add_argument("--max-iterations", dest="max_iterations", type=int, help="steady: Picard iterations")
+    parser.add_argument("--stage", action="store_true", help="time the whole flow stage (every irrigation phase)")
     parser.add_argument("--save", help="append each run's diagnostics as a JSON line to this file")
     parser.add_argument("--json", action="store_true", help="(internal) run one case, print JSON")
     args = parser.parse_args()

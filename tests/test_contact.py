@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import replace
 
 import ngsolve as ng
 import numpy as np
@@ -130,6 +131,21 @@ def test_bordered_and_secant_force_control_agree():
     # the secant stops within force_tolerance (0.4 %): δ ∝ F^{2/3} differs by ≤ 0.3 %
     assert secant.indentation == pytest.approx(bordered.indentation, rel=0.004)
     assert secant.contact_area == pytest.approx(bordered.contact_area, rel=0.02)
+
+
+def test_coarser_presolve_gives_the_cold_start_state_in_fewer_iterations():
+    """Nested iteration (ContactSettings.presolve_h_mm): the bordered Newton started from a
+    coarser block's state, interpolated, converges to the same discrete state as the cold start
+    at 20 g / 60°, with fewer iterations on this mesh."""
+    cold = result(60.0, 20.0)
+    law = CostaLaw(10.3e3, 500e3, COEFFICIENT_SETS["usyk2002"])
+    nested = ContactSolver(law, RADIUS, 60.0, THICKNESS, 40e-3, replace(COARSE, presolve_h_mm=1.2)).solve_force(20 * GRAM_FORCE)
+    print(f"cold {cold.newton_iterations} its; nested {nested.newton_iterations} (+{nested.presolve_newton_iterations} coarse)")
+    assert cold.presolve_newton_iterations == 0 < nested.presolve_newton_iterations
+    assert nested.newton_iterations < cold.newton_iterations
+    assert nested.force_g == pytest.approx(20.0, rel=1e-4)
+    assert nested.indentation == pytest.approx(cold.indentation, rel=1e-4)
+    assert nested.contact_area == pytest.approx(cold.contact_area, rel=1e-3)
 
 
 def test_displaced_surface_is_blended_to_zero_at_the_block_edge():

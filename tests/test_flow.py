@@ -12,6 +12,7 @@ from rfasim.geometry.meshing import generate_mesh
 from rfasim.physics.flow import (
     SCHAEFER_TUREK_2D1,
     FlowSolverSettings,
+    IrrigationFlow,
     StabilisedNavierStokes,
     divergence_free_projection,
     schaefer_turek_2d1,
@@ -66,6 +67,24 @@ def test_transient_mean_conserves_mass_and_reports_its_window():
     assert abs(d["mass_imbalance"]) < 1e-3
     assert d["steps"] == 3 and d["average_steps"] == 2
     assert 0 < d["mean_window_change_tip"] < 1 and 0 < d["mean_window_change"] < 1
+
+
+def test_later_phases_reuse_the_first_phase_factorisations():
+    """The phases of one IrrigationFlow share the momentum factorisation (GMRes preconditioned by
+    it) and the projection's: the later phases factorise nothing and still conserve mass."""
+    sc, meshed = _catheter()
+    with ng.TaskManager():
+        problem = IrrigationFlow(meshed.mesh, sc, meshed, QUICK_MEAN)
+        first = problem.solve(17.0, QUICK_MEAN)
+        projection_factor = problem.projection._inverse
+        later = [problem.solve(rate, QUICK_MEAN, initial=first) for rate in (2.0, 0.0)]
+    assert first.diagnostics["factorizations"] >= 1
+    assert problem.projection._inverse is projection_factor
+    for flow, rate in zip(later, (2.0, 0.0)):
+        d = flow.diagnostics
+        assert d["factorizations"] == 0 and d["krylov_iterations"] > 0
+        assert d["irrigation_flux_ml_min"] == pytest.approx(rate, abs=0.01 * 17.0)
+        assert abs(d["mass_imbalance"]) < 1e-3
 
 
 def _box(maxh: float = 0.25) -> ng.Mesh:

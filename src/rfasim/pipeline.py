@@ -27,7 +27,7 @@ from rfasim.lesion import LesionMetrics, measure_lesion
 from rfasim.physics.checkpoint import CheckpointStore, mesh_fingerprint
 from rfasim.physics.contact import ContactDivergence, ContactResult, ContactSettings, solve_contact
 from rfasim.physics.electrothermal import ElectroThermal, ElectroThermalResult, SolverDivergence, protocol_steps
-from rfasim.physics.flow import FlowField, FlowSolverSettings, irrigation_rate_ml_min, solve_flow
+from rfasim.physics.flow import FlowField, FlowSolverSettings, IrrigationFlow, irrigation_rate_ml_min
 
 #: what a stage raises when it cannot deliver a converged, finite state (the CLI exits 3)
 STAGE_FAILURES = (SolverDivergence, ContactDivergence, DeformedMeshError)
@@ -110,10 +110,11 @@ def solve_flow_phases(scenario: Scenario, meshed: MeshedDomain) -> dict[float, F
     """One flow field per irrigation phase, each started from the previous phase's field."""
     fields: dict[float, FlowField] = {}
     previous = None
+    problem = IrrigationFlow(meshed.mesh, scenario, meshed, flow_settings(scenario, later_phase=False))
     for rate in irrigation_phases(scenario):
         try:
             settings = flow_settings(scenario, later_phase=previous is not None)
-            previous = solve_flow(meshed.mesh, scenario, meshed, rate, settings, initial=previous)
+            previous = problem.solve(rate, settings, initial=previous)
             if not previous.diagnostics["converged"]:
                 raise SolverDivergence(
                     f"steady flow at {rate:g} mL/min did not converge (relative change "

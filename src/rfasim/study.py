@@ -671,10 +671,7 @@ def study_command(
     except (ConfigError, OutputError) as error:
         fail(str(error))
     console = Console(stderr=True)
-    console.print(
-        f"[yellow]note:[/] {len(study.cases)} cases; contact mechanics and blood flow are not implemented yet: "
-        "each case uses the prescribed indentation (force recorded only) and still blood."
-    )
+    console.print(f"{len(study.cases)} cases, each through the full pipeline (contact, deformed mesh, flow, electro-thermal)")
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=False, disable=not console.is_terminal) as progress:
         try:

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import ngsolve as ng
@@ -91,6 +91,11 @@ class ContactSettings:
     #: Newton iterations of the bordered force control (one solve from u = 0 replaces the load
     #: steps: a cold 20 g / 0° start at the default mesh needs ~27)
     max_bordered_iterations: int = 50
+    #: nested iteration: solve the force target first on a block meshed with this contact h [mm]
+    #: and start the bordered Newton from that state, interpolated (most of a cold start's
+    #: iterations move the active set, which the coarse solve finds at a fraction of the cost);
+    #: None, or not coarser than ``contact_h_mm``: a cold start (docs/contact.md)
+    presolve_h_mm: float | None = 0.6
     #: Newton stops when the sup-norm of the increment is below this fraction of the tip radius
     newton_tolerance: float = 1e-6
     #: looser tolerance for the trial solves of the force control; a solve that meets the force
@@ -142,7 +147,7 @@ class ContactResult:
     contact_area: float  # deformed area of the tissue top with gap ≤ tolerance [m²]
     contact_centroid: tuple[float, float, float]  # centroid of that patch (deformed) [m]
     max_penetration: float  # max of −g over the tissue top [m]
-    newton_iterations: int  # total over every solve of this result
+    newton_iterations: int  # total over every solve of this result (on this mesh)
     load_steps: int
     converged: bool
     wall_time_s: float
@@ -151,6 +156,7 @@ class ContactResult:
     electrode_radius: float = math.nan  # r of the capsule [m]
     law: CostaLaw | None = None  # the tissue law solved with (stress output)
     edge_blend: float = 0.0  # displaced_positions blends u to 0 over this width inside the block edge [m]
+    presolve_newton_iterations: int = 0  # of the coarser block's solve that gave the start (nested iteration)
 
     @property
     def force_g(self) -> float:
@@ -180,6 +186,7 @@ class ContactResult:
             "max_penetration_mm": self.max_penetration / MM,
             "centroid_x_mm": self.contact_centroid[0] / MM,
             "newton_iterations": self.newton_iterations,
+            "presolve_newton_iterations": self.presolve_newton_iterations,
             "load_steps": self.load_steps,
             "wall_time_s": self.wall_time_s,
             "ndof": self.ndof,
@@ -294,6 +301,7 @@ class ContactSolver:
         self.law = law
         self.radius = electrode_radius
         self.settings = settings
+        self._geometry = (signed_angle_deg, tissue_thickness, domain_radius)  # for a coarser sibling
         self.axis = catheter_axis(signed_angle_deg)
         self.push = -self.axis if settings.push_direction == "axis" else np.array([0.0, 0.0, -1.0])
         if self.push[2] > -1e-6:
@@ -662,7 +670,8 @@ class ContactSolver:
         self._reset_counters()
         if st.force_control == "bordered" and self._force_is_conjugate():
             try:
-                return self._solve_force_bordered(target, t0)
+                start = self._coarse_start(target) if not self._history else None
+                return self._solve_force_bordered(target, t0, start)
             except ContactDivergence as error:  # fall back to the secant on F^{2/3}(s)
                 self.log.append(f"bordered force control failed ({error}); falling back to the secant")
         lo, hi = (0.0, 0.0), None  # (s, F) with F < target, F > target
@@ -711,13 +720,36 @@ class ContactSolver:
         delta = (3.0 * force / (16.0 * mu * math.sqrt(self.radius))) ** (2.0 / 3.0)
         return delta / abs(self.push[2])
 
-    def _solve_force_bordered(self, target: float, t0: float) -> ContactResult:
-        """Force control by the bordered Newton (s an unknown, see :meth:`_newton`), started from the
-        converged state whose force is nearest the target (s scaled by Hertz, u by s) or, for the
-        first solve, from u = 0 at the Hertz push :meth:`hertz_push`."""
+    def _coarse_start(self, target: float) -> tuple[float, np.ndarray, int] | None:
+        """(s, u interpolated onto this mesh, Newton iterations) of the force target solved on a
+        block meshed with ``presolve_h_mm``; None when there is no coarser presolve or it fails."""
+        st = self.settings
+        if st.presolve_h_mm is None or st.presolve_h_mm <= st.contact_h_mm:
+            return None
+        coarse = ContactSolver(self.law, self.radius, *self._geometry,
+                               settings=replace(st, contact_h_mm=st.presolve_h_mm, presolve_h_mm=None))
+        try:
+            result = coarse.solve_force(target)
+        except ContactDivergence as error:
+            self.log.append(f"presolve at contact h {st.presolve_h_mm} mm failed ({error}); cold start")
+            return None
+        interpolated = ng.GridFunction(self.space)
+        interpolated.Set(coarse.u)  # evaluated on the other mesh (point search)
+        self.log.append(f"presolve at contact h {st.presolve_h_mm} mm: push {result.push_distance / MM:.5f} mm, "
+                        f"{result.newton_iterations} Newton iterations, {result.wall_time_s:.1f} s")
+        return result.push_distance, interpolated.vec.FV().NumPy().copy(), result.newton_iterations
+
+    def _solve_force_bordered(self, target: float, t0: float, start: tuple[float, np.ndarray, int] | None = None) -> ContactResult:
+        """Force control by the bordered Newton (s an unknown, see :meth:`_newton`), started from
+        ``start`` (a coarser solve's state, :meth:`_coarse_start`), else from the converged state
+        whose force is nearest the target (s scaled by Hertz, u by s) or, for the first solve,
+        from u = 0 at the Hertz push :meth:`hertz_push`."""
         known = [(abs(math.log(f / target)), s_k) for s_k, f in self._history if f > 0]
         states = dict(self._states)
-        if known:
+        presolve_iterations = 0
+        if start is not None:
+            s, guess, presolve_iterations = start
+        elif known:
             s_k = min(known)[1]
             f_k = dict(self._history)[s_k]
             s = s_k * (target / f_k) ** (2.0 / 3.0)
@@ -739,7 +771,7 @@ class ContactSolver:
         self._history.append((s, force))
         if not abs(force - target) <= self.settings.force_tolerance * target:
             raise ContactDivergence(f"bordered force control converged to {force / GRAM_FORCE:.4f} g, not {target / GRAM_FORCE:.4f} g")
-        return self._result(s, t0)
+        return replace(self._result(s, t0), presolve_newton_iterations=presolve_iterations)
 
     def _next_push(self, points, lo, hi, target: float) -> float:
         """Secant on F^{2/3}(s) through the last two solves (or through the origin), clamped to the

@@ -6,6 +6,7 @@ import time
 from typing import Callable
 
 import ngsolve as ng
+import numpy as np
 from ngsolve.krylovspace import CGSolver, GMResSolver
 
 
@@ -13,6 +14,11 @@ def curved_quadrature_bonus(mesh: ng.Mesh) -> int:
     """Extra quadrature order for curved elements: the mapped integrands are rational, and the
     default rule misses ∫σ|∇Φ|² by ~0.04 % on the coarse mesh (geometry order 2)."""
     return 2 * (max(mesh.GetCurveOrder(), 1) - 1)
+
+
+def free_mask(bits: ng.BitArray) -> np.ndarray:
+    """A BitArray of free dofs as a boolean numpy mask."""
+    return np.array(list(bits), dtype=bool)
 
 
 class ReusedFactorization:
@@ -38,6 +44,7 @@ class ReusedFactorization:
         )
         self.rent_or_buy = rent_or_buy
         self._factor = None
+        self._fixed = None  # mask of the dofs outside freedofs (built on first use)
         self._factor_s = 0.0
         self._krylov_s = 0.0
         self.factorizations = 0
@@ -51,19 +58,36 @@ class ReusedFactorization:
         self._krylov_s = 0.0
         self.factorizations += 1
 
-    def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector) -> ng.BaseVector:
-        """x on the free dofs (zero elsewhere) with A x = b there."""
+    def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector, initial: ng.BaseVector | None = None) -> ng.BaseVector:
+        """x on the free dofs (zero elsewhere) with A x = b there.
+
+        ``initial``: a guess x₀ (e.g. the previous step's increment); the Krylov solver then
+        corrects it until the residual is ``tolerance`` · |b| rather than · |b − A x₀|, so a good
+        guess saves iterations instead of buying accuracy."""
         affordable = not self.rent_or_buy or self._krylov_s < self._factor_s
         if self._factor is not None and self.max_iterations > 0 and affordable:
             start = time.perf_counter()
+            target, residual = self.tolerance, rhs
+            if initial is not None:
+                residual = rhs.CreateVector()
+                residual.data = rhs - matrix * initial
+                if self._fixed is None:
+                    self._fixed = ~free_mask(self.freedofs)
+                residual.FV().NumPy()[self._fixed] = 0.0  # the residual of the free equations only
+                target = self.tolerance * ng.Norm(rhs) / max(ng.Norm(residual), 1e-300)
+            if target >= 1.0:
+                self._krylov_s += time.perf_counter() - start
+                return initial
             krylov = (CGSolver if self.symmetric else GMResSolver)(
-                mat=matrix, pre=self._factor, tol=self.tolerance, maxiter=self.max_iterations
+                mat=matrix, pre=self._factor, tol=target, maxiter=self.max_iterations
             )
-            solution = krylov.Solve(rhs)
+            solution = krylov.Solve(residual)
             self._krylov_s += time.perf_counter() - start
             self.iterations += krylov.iterations
             residuals = krylov.residuals
-            if residuals and residuals[-1] <= self.tolerance * max(residuals[0], 1e-300):
+            if residuals and residuals[-1] <= target * max(residuals[0], 1e-300):
+                if initial is not None:
+                    solution.data += initial
                 return solution
         self._refactor(matrix)
         solution = rhs.CreateVector()

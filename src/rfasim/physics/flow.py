@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -44,7 +45,7 @@ from rfasim.geometry import names
 from rfasim.geometry.meshing import vertex_positions
 from rfasim.geometry.tissue import boundary_vertices
 
-from rfasim.physics.fem import ReusedFactorization
+from rfasim.physics.fem import ReusedFactorization, free_mask
 
 #: walls of the fluid (no slip); the channel inlet is a Dirichlet boundary too
 NO_SLIP = (names.TISSUE_TOP, names.ELECTRODE_BLOOD, names.SHAFT_BLOOD, names.BLOOD_TOP, names.IRRIGATION_WALL)
@@ -75,7 +76,7 @@ class FlowSolverSettings:
     #: transient_mean: GMRes preconditioned by the factorisation of an earlier step (refreshed by
     #: a rent-or-buy rule, and when GMRes needs more than this many iterations; 0: factorise
     #: every step)
-    transient_krylov_max_iterations: int = 25
+    transient_krylov_max_iterations: int = 50
     transient_krylov_tolerance: float = 1e-3  # relative to the residual of the step's increment (docs/flow.md)
     projection: Literal["hybrid", "mixed"] = "hybrid"  # RT0 projection solver (same solution)
     #: transient_mean: ball around the tip centre of the diagnostic mean_window_change_tip
@@ -128,6 +129,7 @@ class StabilisedNavierStokes:
         self.definedon = definedon
         self._inv_dt = ng.Parameter(0.0)
         self._system = None  # (form, rhs) with the wind and the previous step = self.state
+        self._increment = None  # the last step's change of the state (initial guess of the next)
         self.timings = {"assembly_s": 0.0, "linear_solve_s": 0.0}
 
     def _form(self, wind: ng.CoefficientFunction, inv_dt, previous=None):
@@ -194,16 +196,19 @@ class StabilisedNavierStokes:
         r.data = rhs - matrix * solution
         assembled = time.perf_counter()
         if linear is None:
-            solution.data += _factorise(matrix, self.freedofs, self.settings.factorization) * r
-        else:
-            solution.data += linear.solve(matrix, r)
+            increment = _factorise(matrix, self.freedofs, self.settings.factorization) * r
+        else:  # the previous increment is the Krylov guess (consecutive steps of a smooth transient)
+            increment = linear.solve(matrix, r, initial=self._increment)
+        self._increment = increment.CreateVector()
+        self._increment.data = increment
+        solution.data += self._increment
         self.timings["assembly_s"] += assembled - start
         self.timings["linear_solve_s"] += time.perf_counter() - assembled
         return solution
 
     def _fixed(self) -> np.ndarray:
         if getattr(self, "_fixed_mask", None) is None or len(self._fixed_mask) != self.space.ndof:
-            self._fixed_mask = ~_mask(self.freedofs)
+            self._fixed_mask = ~free_mask(self.freedofs)
         return self._fixed_mask
 
     def _velocity_change(self, new: ng.BaseVector, old: ng.BaseVector) -> float:
@@ -250,6 +255,7 @@ class StabilisedNavierStokes:
         for v in sums:
             v[:] = 0.0
         change = math.nan
+        before = _counts(linear, 0)
         for step in range(1, steps + 1):
             new = self._step(1.0 / dt, linear)
             change = self._velocity_change(new, self.state.vec)
@@ -260,14 +266,14 @@ class StabilisedNavierStokes:
             if window > 0:
                 sums[0 if window <= first_half else 1].data += new
             if self.settings.verbose:
-                counts = _counts(linear, step)
+                counts = _counts(linear, step, before)
                 print(f"flow step {step} (t = {step * dt * 1e3:.1f} ms): change {change:.2e}, "
                       f"{counts['factorizations']} factorisations, {counts['krylov_iterations']} GMRes its, "
                       f"assembly {self.timings['assembly_s']:.1f} s, solves {self.timings['linear_solve_s']:.1f} s",
                       flush=True)
             if on_step is not None:
                 on_step(step * dt, self.state)
-        info = {"steps": steps, "final_change": change, **_counts(linear, steps)}
+        info = {"steps": steps, "final_change": change, **_counts(linear, steps, before)}
         if average_steps > 0:
             self.halves = []
             for v, count in zip(sums, (first_half, average_steps - first_half)):
@@ -311,7 +317,7 @@ class _SuperLUInverse(ng.BaseMatrix):
 
         values, columns, pointers = matrix.CSR()
         full = csr_matrix((np.asarray(values), np.asarray(columns), np.asarray(pointers)), shape=(matrix.height, matrix.width))
-        self.free = np.flatnonzero(_mask(freedofs))
+        self.free = np.flatnonzero(free_mask(freedofs))
         self.n = matrix.height
         self.lu = splu(full[self.free][:, self.free].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
                        options={"SymmetricMode": True})
@@ -388,15 +394,22 @@ class _TetP1Operator:
         ndof = space.ndof
         keys = np.repeat(np.arange(ndof, dtype=np.int64), np.diff(pointers)) * ndof + columns
         wanted = (dofs[:, :, None] * ndof + dofs[:, None, :]).ravel()  # [element, row (test), column (trial)]
-        self.positions = np.searchsorted(keys, wanted)
-        if not np.array_equal(keys[np.minimum(self.positions, len(keys) - 1)], wanted):
+        positions = np.searchsorted(keys, wanted)
+        if not np.array_equal(keys[np.minimum(positions, len(keys) - 1)], wanted):
             raise RuntimeError("element couplings missing from the matrix graph")
+        self.positions = positions.reshape(len(nodes), -1)  # (ne, 256)
         self.nze = len(keys)
+        # element chunks computed on parallel threads (numpy releases the GIL in its kernels);
+        # ~4 chunks per thread keep the temporaries small
+        threads = max(1, ng.GetNumThreads())
+        bounds = np.linspace(0, len(nodes), 4 * threads + 1).astype(int)
+        self.chunks = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        self.threads = threads
 
-    def _element_matrices(self, wind: np.ndarray, inv_dt: float):
+    def _element_matrices(self, wind: np.ndarray, inv_dt: float, elements: slice = slice(None)):
         """(ne, 16, 16) element matrices [test, trial] of the operator and (ne, 16, 12) of its
-        time part (the right-hand side is that times the previous velocity)."""
-        g, vol, h, nu = self.grads, self.volume, self.h, self.nu
+        time part (the right-hand side is that times the previous velocity), for ``elements``."""
+        g, vol, h, nu = self.grads[elements], self.volume[elements], self.h[elements], self.nu
         ne = len(vol)
         w = wind  # (ne, 4, 3) nodal wind
         centre = w.mean(axis=1)
@@ -439,93 +452,135 @@ class _TetP1Operator:
         values = state.FV().NumPy()
         previous = values[self.dofs[:, :12]]  # (ne, 12) nodal velocity, component-major
         wind = previous.reshape(-1, 3, 4).transpose(0, 2, 1)  # (ne, 4 nodes, 3)
-        matrix, time_part = self._element_matrices(wind, inv_dt)
-        self.matrix.AsVector().FV().NumPy()[:] = np.bincount(self.positions, weights=matrix.ravel(), minlength=self.nze)
-        element_rhs = np.einsum("eij,ej->ei", time_part, previous)
-        rhs.FV().NumPy()[:] = np.bincount(self.dofs.ravel(), weights=element_rhs.ravel(), minlength=len(values))
+
+        def chunk(elements: slice) -> tuple[np.ndarray, np.ndarray]:
+            matrix, time_part = self._element_matrices(wind[elements], inv_dt, elements)
+            element_rhs = np.einsum("eij,ej->ei", time_part, previous[elements])
+            return (np.bincount(self.positions[elements].ravel(), weights=matrix.ravel(), minlength=self.nze),
+                    np.bincount(self.dofs[elements].ravel(), weights=element_rhs.ravel(), minlength=len(values)))
+
+        with ThreadPoolExecutor(self.threads) as pool:
+            parts = list(pool.map(chunk, self.chunks))
+        self.matrix.AsVector().FV().NumPy()[:] = sum(part[0] for part in parts)
+        rhs.FV().NumPy()[:] = sum(part[1] for part in parts)
         return self.matrix
 
 
-def _counts(linear, systems: int) -> dict[str, int]:
+def _counts(linear, systems: int, before: dict[str, int] | None = None) -> dict[str, int]:
+    """Factorisations and Krylov iterations for ``systems`` solves (since ``before``, a
+    shared solver's earlier counts)."""
     if linear is None:
         return {"factorizations": systems, "krylov_iterations": 0}
-    return {"factorizations": linear.factorizations, "krylov_iterations": linear.iterations}
+    before = before or {"factorizations": 0, "krylov_iterations": 0}
+    return {"factorizations": linear.factorizations - before["factorizations"],
+            "krylov_iterations": linear.iterations - before["krylov_iterations"]}
 
 
 # --------------------------------------------------------------------------- projection
-def divergence_free_projection(mesh: ng.Mesh, velocity: ng.CoefficientFunction, normal_flux_dofs: dict[int, float],
-                               wall: str, definedon: str = FLUID, method: str = "hybrid", timings: dict | None = None):
-    """L2 projection of ``velocity`` onto the divergence-free RT0 fields on ``definedon`` with the
-    face fluxes of ``normal_flux_dofs`` (dof of ``HDiv(order=0, RT=True, definedon)`` → coefficient)
-    and zero flux through ``wall``; faces of the fluid boundary in neither are free (their
-    Lagrange multiplier, a pressure, vanishes: the do-nothing outflow).
+class DivergenceFreeProjection:
+    """L2 projection onto the divergence-free RT0 fields on ``definedon`` with given face fluxes
+    (dof of ``HDiv(order=0, RT=True, definedon)`` → coefficient) and zero flux through ``wall``;
+    faces of the fluid boundary in neither are free (their Lagrange multiplier, a pressure,
+    vanishes: the do-nothing outflow).
 
     ``method="mixed"``: the RT0/P0 saddle point, UMFPACK. ``"hybrid"`` (same solution): broken RT0
     and P0 per element, normal continuity by a face multiplier (the pressure trace λ); the
     element unknowns are condensed and the face system, symmetric and definite, is factorised
-    by sparse Cholesky, about 20× faster (docs/flow.md)."""
-    start = time.perf_counter()
-    flux_space = ng.HDiv(mesh, order=0, RT=True, dirichlet=wall, definedon=definedon)
-    projected = ng.GridFunction(flux_space, "velocity")
-    if method == "mixed":
-        multiplier = ng.L2(mesh, order=0, definedon=definedon)
-        space = flux_space * multiplier
-        (u, phi), (v, psi) = space.TnT()
-        form = ng.BilinearForm(space)
-        form += (u * v + phi * ng.div(v) + psi * ng.div(u)) * ng.dx
-        form.Assemble()
-        rhs = ng.LinearForm(space)
-        rhs += velocity * v * ng.dx
-        rhs.Assemble()
-        free = space.FreeDofs()
-        solution = ng.GridFunction(space)
-        for dof, value in normal_flux_dofs.items():
-            free[dof] = False
-            solution.vec[dof] = value
-        r = rhs.vec.CreateVector()
-        r.data = rhs.vec - form.mat * solution.vec
-        assembled = time.perf_counter()
-        solution.vec.data += form.mat.Inverse(free, inverse="umfpack") * r
-        projected.vec.data = solution.components[0].vec
-    elif method == "hybrid":
-        # prescribed fluxes as a conforming RT0 field (its normal trace is nonzero only on those faces)
-        prescribed = ng.GridFunction(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
-        for dof, value in normal_flux_dofs.items():
-            prescribed.vec[dof] = value
-        broken = ng.Discontinuous(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
-        pressure = ng.L2(mesh, order=0, definedon=definedon)
-        trace = ng.FacetFESpace(mesh, order=0, definedon=definedon)
-        space = broken * pressure * trace
-        (u, phi, lam), (v, psi, mu) = space.TnT()
-        n = ng.specialcf.normal(mesh.dim)
-        form = ng.BilinearForm(space, condense=True)
-        form += (u * v + phi * ng.div(v) + psi * ng.div(u)) * ng.dx
-        form += (lam * (v * n) + mu * (u * n)) * ng.dx(element_boundary=True)
-        form.Assemble()
-        rhs = ng.LinearForm(space)
-        rhs += velocity * v * ng.dx
-        rhs += (prescribed * n) * mu * ng.dx(element_boundary=True)
-        rhs.Assemble()
-        # λ = 0 (do-nothing) on the faces of the fluid's boundary that are neither wall nor prescribed
-        free = space.FreeDofs(True)
-        offset = broken.ndof + pressure.ndof
-        fixed = _do_nothing_facets(mesh, trace, wall, normal_flux_dofs, definedon)
-        for d in np.flatnonzero(fixed):
-            free[offset + int(d)] = False
-        solution = ng.GridFunction(space)
-        r = rhs.vec
-        r.data += form.harmonic_extension_trans * r
-        assembled = time.perf_counter()
-        solution.vec.data = form.mat.Inverse(free, inverse="sparsecholesky") * r
-        solution.vec.data += form.harmonic_extension * solution.vec
-        solution.vec.data += form.inner_solve * r
-        projected.vec.data = ng.ConvertOperator(broken, flux_space) * solution.components[0].vec
-    else:
-        raise ValueError(f"unknown projection method {method!r}")
-    if timings is not None:
-        timings["projection_assembly_s"] = assembled - start
-        timings["projection_solve_s"] = time.perf_counter() - assembled
-    return projected
+    by sparse Cholesky, about 20× faster (docs/flow.md). The matrix and its factorisation depend
+    only on which faces carry a prescribed flux, so they are built once and reused by every
+    projection with the same prescribed faces (the irrigation phases)."""
+
+    def __init__(self, mesh: ng.Mesh, wall: str, definedon: str = FLUID, method: str = "hybrid"):
+        if method not in ("mixed", "hybrid"):
+            raise ValueError(f"unknown projection method {method!r}")
+        self.mesh, self.wall, self.definedon, self.method = mesh, wall, definedon, method
+        self.flux_space = ng.HDiv(mesh, order=0, RT=True, dirichlet=wall, definedon=definedon)
+        self._prescribed_faces: frozenset[int] | None = None
+        self._inverse = None
+
+    def __call__(self, velocity: ng.CoefficientFunction, normal_flux_dofs: dict[int, float],
+                 timings: dict | None = None) -> ng.GridFunction:
+        start = time.perf_counter()
+        mesh, definedon = self.mesh, self.definedon
+        prescribed_faces = frozenset(normal_flux_dofs)
+        refactor = prescribed_faces != self._prescribed_faces
+        projected = ng.GridFunction(self.flux_space, "velocity")
+        if self.method == "mixed":
+            if refactor:
+                space = self.flux_space * ng.L2(mesh, order=0, definedon=definedon)
+                (u, phi), (v, psi) = space.TnT()
+                form = ng.BilinearForm(space)
+                form += (u * v + phi * ng.div(v) + psi * ng.div(u)) * ng.dx
+                self._space, self._form = space, form.Assemble()
+                free = space.FreeDofs()
+                for dof in normal_flux_dofs:
+                    free[dof] = False
+                self._free = free
+            space, form = self._space, self._form
+            v = space.TestFunction()[0]
+            rhs = ng.LinearForm(space)
+            rhs += velocity * v * ng.dx
+            rhs.Assemble()
+            solution = ng.GridFunction(space)
+            for dof, value in normal_flux_dofs.items():
+                solution.vec[dof] = value
+            r = rhs.vec.CreateVector()
+            r.data = rhs.vec - form.mat * solution.vec
+            assembled = time.perf_counter()
+            if refactor:
+                self._inverse = form.mat.Inverse(self._free, inverse="umfpack")
+            solution.vec.data += self._inverse * r
+            projected.vec.data = solution.components[0].vec
+        else:
+            if refactor:
+                broken = ng.Discontinuous(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
+                pressure = ng.L2(mesh, order=0, definedon=definedon)
+                trace = ng.FacetFESpace(mesh, order=0, definedon=definedon)
+                space = broken * pressure * trace
+                (u, phi, lam), (v, psi, mu) = space.TnT()
+                n = ng.specialcf.normal(mesh.dim)
+                form = ng.BilinearForm(space, condense=True)
+                form += (u * v + phi * ng.div(v) + psi * ng.div(u)) * ng.dx
+                form += (lam * (v * n) + mu * (u * n)) * ng.dx(element_boundary=True)
+                form.Assemble()
+                # λ = 0 (do-nothing) on the faces of the fluid's boundary that are neither wall nor prescribed
+                free = space.FreeDofs(True)
+                offset = broken.ndof + pressure.ndof
+                for d in np.flatnonzero(_do_nothing_facets(mesh, trace, self.wall, normal_flux_dofs, definedon)):
+                    free[offset + int(d)] = False
+                self._space, self._form, self._free, self._broken = space, form, free, broken
+            space, form = self._space, self._form
+            # prescribed fluxes as a conforming RT0 field (its normal trace is nonzero only on those faces)
+            prescribed = ng.GridFunction(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
+            for dof, value in normal_flux_dofs.items():
+                prescribed.vec[dof] = value
+            (v, _, mu) = space.TestFunction()
+            n = ng.specialcf.normal(mesh.dim)
+            rhs = ng.LinearForm(space)
+            rhs += velocity * v * ng.dx
+            rhs += (prescribed * n) * mu * ng.dx(element_boundary=True)
+            rhs.Assemble()
+            solution = ng.GridFunction(space)
+            r = rhs.vec
+            r.data += form.harmonic_extension_trans * r
+            assembled = time.perf_counter()
+            if refactor:
+                self._inverse = form.mat.Inverse(self._free, inverse="sparsecholesky")
+            solution.vec.data = self._inverse * r
+            solution.vec.data += form.harmonic_extension * solution.vec
+            solution.vec.data += form.inner_solve * r
+            projected.vec.data = ng.ConvertOperator(self._broken, self.flux_space) * solution.components[0].vec
+        self._prescribed_faces = prescribed_faces
+        if timings is not None:
+            timings["projection_assembly_s"] = assembled - start
+            timings["projection_solve_s"] = time.perf_counter() - assembled
+        return projected
+
+
+def divergence_free_projection(mesh: ng.Mesh, velocity: ng.CoefficientFunction, normal_flux_dofs: dict[int, float],
+                               wall: str, definedon: str = FLUID, method: str = "hybrid", timings: dict | None = None):
+    """One projection by a new :class:`DivergenceFreeProjection`."""
+    return DivergenceFreeProjection(mesh, wall, definedon, method)(velocity, normal_flux_dofs, timings)
 
 
 def _do_nothing_facets(mesh: ng.Mesh, trace: ng.FESpace, wall: str, prescribed_dofs, definedon: str) -> np.ndarray:
@@ -602,111 +657,135 @@ def catheter_reynolds(scenario: Scenario) -> float:
     return f.density * f.blood_velocity_m_s * scenario.catheter.si("diameter_mm") / f.dynamic_viscosity
 
 
+class IrrigationFlow:
+    """The flow problem on one mesh, solved for one irrigation rate after another.
+
+    What does not depend on the rate is built once and shared by the phases: the momentum
+    space, its assembly structure and its factorisation (the phases' matrices share the graph
+    and the free dofs; the transient GMRes of a later phase is preconditioned by the earlier
+    phase's factorisation), and the projection's factorisation. ``meshed_domain``: the
+    :class:`rfasim.geometry.meshing.MeshedDomain` of ``mesh`` (catheter axis and tip centre).
+    Call inside ``ng.TaskManager()``."""
+
+    def __init__(self, mesh: ng.Mesh, scenario: Scenario, meshed_domain, settings: FlowSolverSettings = FlowSolverSettings()):
+        flow = scenario.flow
+        self.mesh, self.scenario = mesh, scenario
+        self.inflow_speed = flow.blood_velocity_m_s
+        self.tip, self.axis = meshed_domain.tip_centre, meshed_domain.axis
+        points = mesh.ngmesh.Coordinates()
+        # --- momentum (P1/P1 stabilised); inflow part of the lateral wall held strongly
+        lateral = boundary_vertices(mesh, names.BLOOD_LATERAL)
+        self.inflow_vertices = lateral[points[lateral, 0] < 0]
+        self.blocked = _blocked_pore_faces(mesh)
+        blocked_vertices = np.array(sorted({v for _, vs in self.blocked for v in vs}), dtype=np.int64)
+        self.momentum = ns = StabilisedNavierStokes(mesh, flow.dynamic_viscosity / flow.density,
+                                                    "|".join((*NO_SLIP, names.IRRIGATION_INLET)), FLUID, order=1,
+                                                    settings=settings)
+        self.scalar_ndof = ns.space.components[0].ndof // 3
+        held = np.concatenate([self.inflow_vertices, blocked_vertices])
+        for dof in np.concatenate([held + c * self.scalar_ndof for c in range(3)]):
+            ns.freedofs[int(dof)] = False
+        self._fixed = ~free_mask(ns.freedofs)
+        self._transient_solver: ReusedFactorization | None = None
+        self.projection = DivergenceFreeProjection(mesh, "|".join(NO_SLIP), method=settings.projection)
+
+    def _transient_linear_solver(self, settings: FlowSolverSettings) -> ReusedFactorization | None:
+        if settings.transient_krylov_max_iterations <= 0:
+            return None
+        if self._transient_solver is None:
+            method = settings.factorization
+            self._transient_solver = ReusedFactorization(
+                self.momentum.freedofs, symmetric=False, tolerance=settings.transient_krylov_tolerance,
+                max_iterations=settings.transient_krylov_max_iterations, rent_or_buy=True,
+                factorise=lambda matrix, free: _factorise(matrix, free, method))
+        return self._transient_solver
+
+    def solve(self, irrigation_ml_min: float, settings: FlowSolverSettings = FlowSolverSettings(),
+              initial: FlowField | None = None, transient: tuple[float, int] | None = None) -> FlowField:
+        """Flow for one irrigation rate [mL/min]: steady (Picard + pseudo-time) or, with
+        ``settings.mode = "transient_mean"``, the mean of implicit-Euler steps (docs/flow.md).
+
+        ``initial``: a previous FlowField (e.g. of another irrigation phase) to start from.
+        ``transient = (dt, steps)`` runs implicit-Euler time steps from the initial state and
+        returns the last one (for the steady-vs-transient study; overrides the mode)."""
+        start = time.perf_counter()
+        mesh, ns = self.mesh, self.momentum
+        ns.settings = settings
+        ns.timings = {"assembly_s": 0.0, "linear_solve_s": 0.0}
+        ns._increment = None  # a new phase: the last phase's increment is no guess
+        rate = irrigation_ml_min * 1e-6 / 60.0
+        profile = irrigation_profile(self.scenario, self.tip, self.axis, rate)
+        u_boundary = ns.boundary.components[0]
+        u_boundary.Set(profile, ng.BND, definedon=mesh.Boundaries(names.IRRIGATION_INLET))
+        boundary_values = u_boundary.vec.FV().NumPy()
+        boundary_values[self.inflow_vertices] = self.inflow_speed
+        for c in (1, 2):
+            boundary_values[self.inflow_vertices + c * self.scalar_ndof] = 0.0
+        guess = ng.GridFunction(ns.space)
+        if initial is not None:
+            guess.components[0].vec.data = initial.velocity_h1.vec
+            guess.components[1].vec.data = initial.pressure.vec
+        else:
+            # start from uniform flow: inflow speed everywhere in the blood, still saline
+            guess.components[0].Set(ng.CF((self.inflow_speed, 0, 0)), definedon=mesh.Materials(names.BLOOD))
+        guess.vec.FV().NumPy()[self._fixed] = ns.boundary.vec.FV().NumPy()[self._fixed]
+        setup_s = time.perf_counter() - start
+        halves = None
+        if transient is not None:
+            info = ns.transient(*transient, initial=guess)
+        elif settings.mode == "steady":
+            info = ns.steady(guess)
+        elif settings.mode == "transient_mean":
+            info = ns.transient(settings.time_step_s, settings.steps, initial=guess, average_steps=settings.average_steps,
+                                linear=self._transient_linear_solver(settings))
+            info["converged"] = 1.0  # a mean over a window, not an iteration (see mean_window_change)
+            halves = ns.halves
+        else:
+            raise ValueError(f"unknown flow mode {settings.mode!r}")
+        momentum_s = time.perf_counter() - start - setup_s
+
+        # --- divergence-free RT0 projection with exact boundary fluxes
+        projection_start = time.perf_counter()
+        flux_space = ng.HDiv(mesh, order=0, RT=True, definedon=FLUID)
+        fluxes = _prescribed_fluxes(mesh, flux_space, profile, rate, self.axis, self.inflow_speed, self.blocked)
+        timings: dict[str, float] = {}
+        velocity = self.projection(ns.state.components[0], fluxes, timings=timings)
+        projection_s = time.perf_counter() - projection_start
+
+        velocity_h1 = ng.GridFunction(ns.space.components[0], "velocity_p1")
+        velocity_h1.vec.data = ns.state.components[0].vec
+        pressure = ng.GridFunction(ns.space.components[1], "pressure")
+        pressure.vec.data = ns.state.components[1].vec
+        field = FlowField(velocity, velocity_h1, pressure, irrigation_ml_min)
+        field.diagnostics = {
+            **{k: float(v) for k, v in info.items()},
+            **flux_diagnostics(mesh, velocity, self.tip, self.axis),
+            "flow_reynolds_catheter": catheter_reynolds(self.scenario),
+            "irrigation_set_ml_min": irrigation_ml_min,
+            "velocity_dofs": float(ns.space.ndof),
+            "projection_dofs": float(flux_space.ndof),
+            "setup_wall_s": setup_s,
+            "momentum_wall_s": momentum_s,
+            **{f"momentum_{k}": v for k, v in ns.timings.items()},
+            "projection_wall_s": projection_s,
+            **timings,
+        }
+        if halves is not None:
+            # how much the mean still depends on the window: first half vs second half of it,
+            # relative L2 over the fluid and over a ball around the tip
+            ball = tip_ball(mesh, self.tip, settings.diagnostic_ball_radius_mm * 1e-3)
+            for name, region in (("", None), ("_tip", ball)):
+                field.diagnostics[f"mean_window_change{name}"] = relative_l2_difference(
+                    mesh, halves[0].components[0], halves[1].components[0], region) if info["average_steps"] >= 2 else math.nan
+        field.diagnostics["wall_time_s"] = time.perf_counter() - start
+        return field
+
+
 def solve_flow(mesh: ng.Mesh, scenario: Scenario, meshed_domain, irrigation_ml_min: float,
                settings: FlowSolverSettings = FlowSolverSettings(), initial: FlowField | None = None,
                transient: tuple[float, int] | None = None) -> FlowField:
-    """Flow for one irrigation rate [mL/min]: steady (Picard + pseudo-time) or, with
-    ``settings.mode = "transient_mean"``, the mean of implicit-Euler steps (docs/flow.md).
-
-    ``meshed_domain``: the :class:`rfasim.geometry.meshing.MeshedDomain` of ``mesh`` (catheter
-    axis and tip centre). ``initial``: a previous FlowField (e.g. of another irrigation phase)
-    to start from. ``transient = (dt, steps)`` runs implicit-Euler time steps from the initial
-    state and returns the last one (for the steady-vs-transient study; overrides the mode).
-    Call inside ``ng.TaskManager()``.
-    """
-    start = time.perf_counter()
-    flow = scenario.flow
-    nu = flow.dynamic_viscosity / flow.density
-    inflow_speed = flow.blood_velocity_m_s
-    rate = irrigation_ml_min * 1e-6 / 60.0
-    tip, axis = meshed_domain.tip_centre, meshed_domain.axis
-    points = mesh.ngmesh.Coordinates()
-
-    # --- momentum (P1/P1 stabilised); inflow part of the lateral wall held strongly
-    lateral = boundary_vertices(mesh, names.BLOOD_LATERAL)
-    inflow_vertices = lateral[points[lateral, 0] < 0]
-    blocked = _blocked_pore_faces(mesh)
-    blocked_vertices = np.array(sorted({v for _, vs in blocked for v in vs}), dtype=np.int64)
-    ns = StabilisedNavierStokes(mesh, nu, "|".join((*NO_SLIP, names.IRRIGATION_INLET)), FLUID, order=1,
-                                settings=settings)
-    scalar_ndof = ns.space.components[0].ndof // 3
-    held = np.concatenate([inflow_vertices, blocked_vertices])
-    extra = np.concatenate([held + c * scalar_ndof for c in range(3)])
-    for dof in extra:
-        ns.freedofs[int(dof)] = False
-    profile = irrigation_profile(scenario, tip, axis, rate)
-    u_boundary = ns.boundary.components[0]
-    u_boundary.Set(profile, ng.BND, definedon=mesh.Boundaries(names.IRRIGATION_INLET))
-    boundary_values = u_boundary.vec.FV().NumPy()
-    boundary_values[inflow_vertices] = inflow_speed
-    for c in (1, 2):
-        boundary_values[inflow_vertices + c * scalar_ndof] = 0.0
-    guess = ng.GridFunction(ns.space)
-    if initial is not None:
-        guess.components[0].vec.data = initial.velocity_h1.vec
-        guess.components[1].vec.data = initial.pressure.vec
-    else:
-        # start from uniform flow: inflow speed everywhere in the blood, still saline
-        guess.components[0].Set(ng.CF((inflow_speed, 0, 0)), definedon=mesh.Materials(names.BLOOD))
-    fixed = ~_mask(ns.freedofs)
-    guess.vec.FV().NumPy()[fixed] = ns.boundary.vec.FV().NumPy()[fixed]
-    setup_s = time.perf_counter() - start
-    halves = None
-    if transient is not None:
-        info = ns.transient(*transient, initial=guess)
-    elif settings.mode == "steady":
-        info = ns.steady(guess)
-    elif settings.mode == "transient_mean":
-        linear = None
-        if settings.transient_krylov_max_iterations > 0:
-            method = settings.factorization
-            linear = ReusedFactorization(ns.freedofs, symmetric=False, tolerance=settings.transient_krylov_tolerance,
-                                         max_iterations=settings.transient_krylov_max_iterations, rent_or_buy=True,
-                                         factorise=lambda matrix, free: _factorise(matrix, free, method))
-        info = ns.transient(settings.time_step_s, settings.steps, initial=guess, average_steps=settings.average_steps,
-                            linear=linear)
-        info["converged"] = 1.0  # a mean over a window, not an iteration (see mean_window_change)
-        halves = ns.halves
-    else:
-        raise ValueError(f"unknown flow mode {settings.mode!r}")
-    momentum_s = time.perf_counter() - start - setup_s
-
-    # --- divergence-free RT0 projection with exact boundary fluxes
-    projection_start = time.perf_counter()
-    flux_space = ng.HDiv(mesh, order=0, RT=True, definedon=FLUID)
-    fluxes = _prescribed_fluxes(mesh, flux_space, profile, rate, axis, inflow_speed, blocked)
-    timings: dict[str, float] = {}
-    velocity = divergence_free_projection(mesh, ns.state.components[0], fluxes, "|".join(NO_SLIP),
-                                          method=settings.projection, timings=timings)
-    projection_s = time.perf_counter() - projection_start
-
-    velocity_h1 = ng.GridFunction(ns.space.components[0], "velocity_p1")
-    velocity_h1.vec.data = ns.state.components[0].vec
-    pressure = ng.GridFunction(ns.space.components[1], "pressure")
-    pressure.vec.data = ns.state.components[1].vec
-    field = FlowField(velocity, velocity_h1, pressure, irrigation_ml_min)
-    field.diagnostics = {
-        **{k: float(v) for k, v in info.items()},
-        **flux_diagnostics(mesh, velocity, tip, axis),
-        "flow_reynolds_catheter": catheter_reynolds(scenario),
-        "irrigation_set_ml_min": irrigation_ml_min,
-        "velocity_dofs": float(ns.space.ndof),
-        "projection_dofs": float(flux_space.ndof),
-        "setup_wall_s": setup_s,
-        "momentum_wall_s": momentum_s,
-        **{f"momentum_{k}": v for k, v in ns.timings.items()},
-        "projection_wall_s": projection_s,
-        **timings,
-    }
-    if halves is not None:
-        # how much the mean still depends on the window: first half vs second half of it,
-        # relative L2 over the fluid and over a ball around the tip
-        ball = tip_ball(mesh, tip, settings.diagnostic_ball_radius_mm * 1e-3)
-        for name, region in (("", None), ("_tip", ball)):
-            field.diagnostics[f"mean_window_change{name}"] = relative_l2_difference(
-                mesh, halves[0].components[0], halves[1].components[0], region) if info["average_steps"] >= 2 else math.nan
-    field.diagnostics["wall_time_s"] = time.perf_counter() - start
-    return field
+    """One irrigation rate on a new :class:`IrrigationFlow` (see :meth:`IrrigationFlow.solve`)."""
+    return IrrigationFlow(mesh, scenario, meshed_domain, settings).solve(irrigation_ml_min, settings, initial, transient)
 
 
 def tip_ball(mesh: ng.Mesh, tip, radius: float) -> ng.CoefficientFunction:
@@ -723,10 +802,6 @@ def relative_l2_difference(mesh: ng.Mesh, a: ng.CoefficientFunction, b: ng.Coeff
     diff = ng.Integrate(w * ng.InnerProduct(a - b, a - b), mesh, definedon=fluid)
     norm = ng.Integrate(w * ng.InnerProduct(b, b), mesh, definedon=fluid)
     return math.sqrt(max(diff, 0.0) / max(norm, 1e-300))
-
-
-def _mask(bits: ng.BitArray) -> np.ndarray:
-    return np.array(list(bits), dtype=bool)
 
 
 def _prescribed_fluxes(mesh: ng.Mesh, flux_space: ng.FESpace, profile: ng.CoefficientFunction, rate: float, axis,

@@ -55,6 +55,7 @@ def placement_summary(run: RunResult) -> dict:
         "contact_force_g_requested": placement.contact_force_g,
         "max_penetration_um": c.max_penetration * 1e6,
         "newton_iterations": c.newton_iterations,
+        "presolve_newton_iterations": c.presolve_newton_iterations,
         "deformed_mesh": run.deformed.diagnostics(),
     }
 
