@@ -148,6 +148,17 @@ def test_coarser_presolve_gives_the_cold_start_state_in_fewer_iterations():
     assert nested.contact_area == pytest.approx(cold.contact_area, rel=1e-3)
 
 
+def test_displaced_positions_accept_points_a_hair_outside_the_block():
+    """The reference-coordinate iteration of the deformed mesh can step a roundoff below the
+    fixed bottom (20 g / 30°, medium: 0.7 µm) or above the top: such points are clamped into the
+    block, where u vanishes at the bottom, instead of failing the point search."""
+    state = result(0.0, 10.0)
+    points = np.array([[1e-3, 2e-3, -THICKNESS - 7e-7], [1e-3, 2e-3, -THICKNESS], [0.0, 0.0, 1e-7]])
+    moved = state.displaced_positions(points)
+    np.testing.assert_allclose(moved[:2], points[:2], atol=1e-9)  # fixed bottom: u = 0
+    assert moved[2, 2] < 0  # the top point follows the indented surface
+
+
 def test_displaced_surface_is_blended_to_zero_at_the_block_edge():
     state = result(0.0, 10.0)
     rim = RIM_FRACTION * state.block_radius

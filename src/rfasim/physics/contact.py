@@ -210,8 +210,9 @@ def edge_weight(radial: np.ndarray, block_radius: float, edge_blend: float) -> n
 def displaced_positions(displacement: ng.GridFunction, points: np.ndarray, block_radius: float, edge_blend: float = 0.0) -> np.ndarray:
     """X + w(r) u(X) for reference points (n, 3) of the tissue top [m], w = :func:`edge_weight`:
     u is blended to zero over ``edge_blend`` inside the block edge, and points outside the block
-    are returned unchanged (u is ~2 % of δ there, docs/contact.md); z is clamped to the block
-    (≤ 0) so points on the top surface are found."""
+    are returned unchanged (u is ~2 % of δ there, docs/contact.md); z is clamped into the block
+    (a hair inside its top and its fixed bottom, where u = 0) so that points on, or a roundoff
+    outside, those faces are found by the point search."""
     points = np.asarray(points, dtype=float)
     out = points.copy()
     weight = edge_weight(np.hypot(points[:, 0], points[:, 1]), block_radius, edge_blend)
@@ -219,7 +220,9 @@ def displaced_positions(displacement: ng.GridFunction, points: np.ndarray, block
     if inside.any():
         mesh = displacement.space.mesh
         p = points[inside]
-        z = np.minimum(p[:, 2], 0.0) - 1e-12
+        bottom = float(np.min(np.asarray(mesh.ngmesh.Coordinates())[:, 2]))
+        inset = 1e-9 * (0.0 - bottom)
+        z = np.clip(p[:, 2], bottom + inset, -inset)
         values = np.asarray(displacement(mesh(p[:, 0], p[:, 1], z))).reshape(-1, 3)
         out[inside] = p + weight[inside, None] * values
     return out

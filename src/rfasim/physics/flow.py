@@ -75,7 +75,8 @@ class FlowSolverSettings:
     average_steps: int = 20  # the last this many steps are averaged
     #: transient_mean: GMRes preconditioned by the factorisation of an earlier step (refreshed by
     #: a rent-or-buy rule, and when GMRes needs more than this many iterations; 0: factorise
-    #: every step)
+    #: every step). 50: the first step after the jets switch off (0 mL/min) needs ~30 from a zero
+    #: guess, far cheaper than a refresh (docs/flow.md, "The whole flow stage")
     transient_krylov_max_iterations: int = 50
     transient_krylov_tolerance: float = 1e-3  # relative to the residual of the step's increment (docs/flow.md)
     projection: Literal["hybrid", "mixed"] = "hybrid"  # RT0 projection solver (same solution)
@@ -131,6 +132,13 @@ class StabilisedNavierStokes:
         self._system = None  # (form, rhs) with the wind and the previous step = self.state
         self._increment = None  # the last step's change of the state (initial guess of the next)
         self.timings = {"assembly_s": 0.0, "linear_solve_s": 0.0}
+
+    def restart(self, settings: FlowSolverSettings) -> None:
+        """Begin a new solve (another irrigation phase) on the same operator: new settings, zeroed
+        timings, and no increment guess from the previous solve."""
+        self.settings = settings
+        self.timings = {"assembly_s": 0.0, "linear_solve_s": 0.0}
+        self._increment = None
 
     def _form(self, wind: ng.CoefficientFunction, inv_dt, previous=None):
         """Oseen operator with convecting velocity ``wind``; ``inv_dt`` = 1/Δt (0: steady; a
@@ -710,9 +718,7 @@ class IrrigationFlow:
         returns the last one (for the steady-vs-transient study; overrides the mode)."""
         start = time.perf_counter()
         mesh, ns = self.mesh, self.momentum
-        ns.settings = settings
-        ns.timings = {"assembly_s": 0.0, "linear_solve_s": 0.0}
-        ns._increment = None  # a new phase: the last phase's increment is no guess
+        ns.restart(settings)
         rate = irrigation_ml_min * 1e-6 / 60.0
         profile = irrigation_profile(self.scenario, self.tip, self.axis, rate)
         u_boundary = ns.boundary.components[0]
