@@ -33,7 +33,7 @@ from netgen.occ import Cylinder, OCCGeometry, Pnt, Z
 
 from rfasim.config.schema import Scenario
 from rfasim.materials.costa import CostaLaw
-from rfasim.physics.fem import ReusedFactorization
+from rfasim.physics.fem import ReusedFactorization, free_mask
 from rfasim.units import STANDARD_GRAVITY
 
 MM = 1e-3
@@ -369,7 +369,7 @@ class ContactSolver:
         self._coupling_ss = self.penalty * active * n_dot_p * n_dot_p
         self._s = 0.0  # the push of the current state (self.u)
         self._linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True, tolerance=1e-9)
-        self._free = np.array(list(self.space.FreeDofs()), dtype=bool)
+        self._free = free_mask(self.space.FreeDofs())
         self.log: list[str] = []  # one line per Newton iteration and per load step (diagnostics)
 
     # ---------------------------------------------------------------- placement

@@ -198,7 +198,7 @@ class StabilisedNavierStokes:
         # so that a Krylov tolerance is relative to the change of the step
         solution = self.state.vec.CreateVector()
         solution.data = self.state.vec
-        fixed = self._fixed()
+        fixed = self.fixed_dofs()
         solution.FV().NumPy()[fixed] = self.boundary.vec.FV().NumPy()[fixed]
         r = rhs.CreateVector()
         r.data = rhs - matrix * solution
@@ -214,7 +214,8 @@ class StabilisedNavierStokes:
         self.timings["linear_solve_s"] += time.perf_counter() - assembled
         return solution
 
-    def _fixed(self) -> np.ndarray:
+    def fixed_dofs(self) -> np.ndarray:
+        """Mask of the dofs held fixed (not in :attr:`freedofs`), built once."""
         if getattr(self, "_fixed_mask", None) is None or len(self._fixed_mask) != self.space.ndof:
             self._fixed_mask = ~free_mask(self.freedofs)
         return self._fixed_mask
@@ -693,7 +694,6 @@ class IrrigationFlow:
         held = np.concatenate([self.inflow_vertices, blocked_vertices])
         for dof in np.concatenate([held + c * self.scalar_ndof for c in range(3)]):
             ns.freedofs[int(dof)] = False
-        self._fixed = ~free_mask(ns.freedofs)
         self._transient_solver: ReusedFactorization | None = None
         self.projection = DivergenceFreeProjection(mesh, "|".join(NO_SLIP), method=settings.projection)
 
@@ -734,7 +734,8 @@ class IrrigationFlow:
         else:
             # start from uniform flow: inflow speed everywhere in the blood, still saline
             guess.components[0].Set(ng.CF((self.inflow_speed, 0, 0)), definedon=mesh.Materials(names.BLOOD))
-        guess.vec.FV().NumPy()[self._fixed] = ns.boundary.vec.FV().NumPy()[self._fixed]
+        fixed = ns.fixed_dofs()
+        guess.vec.FV().NumPy()[fixed] = ns.boundary.vec.FV().NumPy()[fixed]
         setup_s = time.perf_counter() - start
         halves = None
         if transient is not None:
