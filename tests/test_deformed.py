@@ -37,6 +37,39 @@ def test_capsule_area_below_a_plane_matches_closed_forms(depth_mm):
     assert deformed.capsule_area_below(d, RADIUS, (1, 0, 0)) == pytest.approx(lying, rel=0.01)
 
 
+def _split_column():
+    """A tetrahedron (base triangle at z = 0, apex at z = 1) split at an interior vertex p on the
+    segment from the base centroid to the apex, at z = 0.1: one lower and three side tetrahedra."""
+    base = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    centroid = base.mean(axis=0)
+    points = np.vstack([base, centroid + [0, 0, 0.1], centroid + [0, 0, 1.0]])
+    tets = np.array([[0, 1, 2, 3], [0, 1, 3, 4], [1, 2, 3, 4], [2, 0, 3, 4]])
+    return points, tets
+
+
+def test_local_smoothing_untangles_a_squeezed_column_to_uniform_compression():
+    # the base rises by 0.5 and the apex stays: the best motion is the linear one, d = 0.5 (1 − z),
+    # J = 0.5 in every tetrahedron (the volume-weighted mean of J is the volume ratio, 0.5), so
+    # p moves by 0.45; left at 0 the lower tetrahedron is inverted (J = 1 − 0.5 / 0.1 = −4)
+    points, tets = _split_column()
+    motion = np.array([0.5, 0.5, 0.5, 0.0, 0.0])
+    movable = np.array([False, False, False, True, False])
+    before = 1 + np.einsum("ei,ei->e", motion[tets], deformed.vertical_gradients(points, tets))
+    assert before.min() == pytest.approx(-4.0)
+    smoothed = deformed.raise_smallest_jacobians(points, tets, motion, movable)
+    assert smoothed[3] == pytest.approx(0.45, abs=1e-12)
+    after = 1 + np.einsum("ei,ei->e", smoothed[tets], deformed.vertical_gradients(points, tets))
+    assert after == pytest.approx(np.full(4, 0.5), abs=1e-12)
+    assert np.array_equal(smoothed[~movable], motion[~movable])
+
+
+def test_local_smoothing_leaves_motions_above_the_target_alone():
+    points, tets = _split_column()
+    motion = np.array([0.1, 0.1, 0.1, 0.08, 0.0])  # J ≥ 0.8 everywhere
+    smoothed = deformed.raise_smallest_jacobians(points, tets, motion, np.ones(5, dtype=bool))
+    assert np.array_equal(smoothed, motion)
+
+
 def test_the_mesh_interface_has_the_contact_area_and_no_element_degenerates():
     _, contact, domain = _case()
     assert domain.interface_area == pytest.approx(contact.contact_area, rel=0.05)

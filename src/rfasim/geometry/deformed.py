@@ -25,6 +25,9 @@ Construction (docs/contact.md, "Deformed configuration"):
    blood film instead of a squeezed-shut element. The motion is applied by ``Mesh.SetDeformation``, so the curved
    (second-order) catheter surfaces are kept. Far from the catheter the surface returns to
    z = 0: the tissue is T thick and the blood H high there, as in the reference.
+   Where the discrete harmonic extension squeezes a tetrahedron below the blood film's ratio
+   (J < BLOOD_FILM, a thin wedge spanned by one layer of interior vertices), a local max–min
+   smoothing moves those vertices (:func:`raise_smallest_jacobians`).
    Every tetrahedron's Jacobian 1 + ∂d/∂z must stay above ``MIN_JACOBIAN``.
 4. **Reference coordinates.** For each tissue vertex at x (lab frame) the reference point X
    solves X + u(X) = x; fixed-point iteration X ← x − u(X) (|∇u| < 1), to ``INVERSE_TOLERANCE``.
@@ -50,11 +53,14 @@ from rfasim.geometry import names
 from rfasim.geometry.meshing import RESOLUTIONS, MeshedDomain, generate_mesh, vertex_positions
 from rfasim.geometry.tissue import boundary_vertices, region_vertices
 from rfasim.physics.contact import ContactResult, capsule_signed_distance
+from rfasim.physics.fem import free_mask
 
 #: shallowest cut [m]: keeps the cut plane from grazing the tip when the contact patch is tiny
 MIN_CUT_DEPTH = 20e-6
 #: a tissue-top vertex moved towards the catheter keeps at least this fraction of its gap
 BLOOD_FILM = 0.25
+#: Gauss–Seidel sweeps at most of the local smoothing that lifts Jacobians below BLOOD_FILM
+SMOOTHING_MAX_SWEEPS = 20
 #: smallest admissible tetrahedron Jacobian of the mesh motion (volume ratio moved / base)
 MIN_JACOBIAN = 0.01
 #: residual of X + u(X) = x at which the reference position counts as found [m]
@@ -200,9 +206,10 @@ def _limit_to_blood_film(base: np.ndarray, moved: np.ndarray, centre, axis, radi
     return out
 
 
-def _harmonic_motion(mesh: ng.Mesh, top_vertices: np.ndarray, top_motion: np.ndarray) -> ng.GridFunction:
+def _harmonic_motion(mesh: ng.Mesh, top_vertices: np.ndarray, top_motion: np.ndarray) -> tuple[ng.GridFunction, np.ndarray]:
     """Scalar P1 d: given on the tissue top, 0 on every other non-lateral boundary of blood and
-    tissue and outside them, −div(h⁻³∇d) = 0 in blood ∪ tissue (module doc, step 3)."""
+    tissue and outside them, −div(h⁻³∇d) = 0 in blood ∪ tissue (module doc, step 3). Also
+    returns the mask of the vertices the solve moves (free dofs)."""
     moving = f"{names.BLOOD}|{names.TISSUE}"
     sliding = {names.BLOOD_LATERAL, names.TISSUE_LATERAL}
     fixed = "|".join(sorted(set(mesh.GetBoundaries()) - sliding))
@@ -222,17 +229,65 @@ def _harmonic_motion(mesh: ng.Mesh, top_vertices: np.ndarray, top_motion: np.nda
     residual = motion.vec.CreateVector()
     residual.data = -form.mat * motion.vec
     motion.vec.data += form.mat.Inverse(free, inverse="sparsecholesky") * residual
+    return motion, free_mask(free)[: mesh.nv]
+
+
+def _tetrahedra(mesh: ng.Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex coordinates (nv, 3) of the base mesh and the vertex indices (ne, 4) of its tetrahedra."""
+    points = np.asarray(mesh.ngmesh.Coordinates())
+    return points, mesh.ngmesh.Elements3D().NumPy()["nodes"][:, :4].astype(np.int64) - 1
+
+
+def vertical_gradients(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """(ne, 4): ∂λ_i/∂z of the four P1 barycentric functions of each (straight-sided) tetrahedron,
+    so that a P1 vertical motion d has 1 + ∂d/∂z = 1 + Σ_i d_i ∂λ_i/∂z there."""
+    inverse_edges = np.linalg.inv(points[tets[:, 1:]] - points[tets[:, :1]])  # ∇λ_i = column i of E⁻¹
+    dz = inverse_edges[:, 2, :]
+    return np.column_stack([-dz.sum(axis=1), dz])
+
+
+def raise_smallest_jacobians(points: np.ndarray, tets: np.ndarray, motion: np.ndarray, movable: np.ndarray,
+                             target: float = BLOOD_FILM, max_sweeps: int = SMOOTHING_MAX_SWEEPS) -> np.ndarray:
+    """Local max–min smoothing of the P1 vertical motion ``motion`` (nv,): Gauss–Seidel sweeps
+    over the ``movable`` vertices of tetrahedra with Jacobian J < ``target``. Each tetrahedron's
+    J_e = α_e + β_e d_v is affine in the motion d_v of one of its vertices (β_e = ∂λ_v/∂z), so
+    d_v is set to the maximiser of min_e J_e over its elements, within the range of its
+    neighbours' motions (an intersection of a rising and a falling line, or a range end).
+    Stops when a sweep raises no vertex's local minimum. Returns the new motion."""
+    gradients = vertical_gradients(points, tets)
+    motion = motion.copy()
+    jacobians = 1.0 + np.einsum("ei,ei->e", motion[tets], gradients)
+    for _ in range(max_sweeps):
+        vertices = np.unique(tets[jacobians < target])
+        improved = False
+        for vertex in vertices[movable[vertices]]:
+            elements, local = np.nonzero(tets == vertex)
+            slope = gradients[elements, local]
+            offset = jacobians[elements] - slope * motion[vertex]
+            neighbours = motion[tets[elements]]
+            candidates = [neighbours.min(), neighbours.max(), motion[vertex]]
+            rising, falling = slope > 0, slope < 0
+            if rising.any() and falling.any():
+                crossing = ((offset[falling][None, :] - offset[rising][:, None])
+                            / (slope[rising][:, None] - slope[falling][None, :])).ravel()
+                candidates.extend(crossing[(crossing > candidates[0]) & (crossing < candidates[1])])
+            values = np.asarray(candidates)
+            smallest = (offset[:, None] + slope[:, None] * values[None, :]).min(axis=0)
+            best = int(np.argmax(smallest))
+            if smallest[best] > smallest[2] + 1e-12:
+                motion[vertex] = values[best]
+                jacobians[elements] = offset + slope * values[best]
+                improved = True
+        if not improved:
+            break
     return motion
 
 
 def min_jacobian(mesh: ng.Mesh, vertical_motion: np.ndarray) -> tuple[float, np.ndarray]:
     """Smallest 1 + ∂d/∂z over all (straight-sided) tetrahedra for the P1 vertical motion, and
     the centroid [m] of that tetrahedron."""
-    points = np.asarray(mesh.ngmesh.Coordinates())
-    tets = mesh.ngmesh.Elements3D().NumPy()["nodes"][:, :4].astype(np.int64) - 1
-    edges = points[tets[:, 1:]] - points[tets[:, :1]]
-    jumps = vertical_motion[tets[:, 1:]] - vertical_motion[tets[:, :1]]
-    jacobians = 1.0 + np.linalg.solve(edges, jumps[..., None])[:, 2, 0]
+    points, tets = _tetrahedra(mesh)
+    jacobians = 1.0 + np.einsum("ei,ei->e", vertical_motion[tets], vertical_gradients(points, tets))
     worst = int(np.argmin(jacobians))
     return float(jacobians[worst]), points[tets[worst]].mean(axis=0)
 
@@ -274,9 +329,9 @@ def deformed_mesh(scenario: Scenario, contact: ContactResult) -> DeformedDomain:
     moved = points[top].copy()
     moved[:, 2] = height(moved[:, 0], moved[:, 1])
     moved = _limit_to_blood_film(points[top], moved, meshed.tip_centre, meshed.axis, radius)
-    motion = _harmonic_motion(mesh, top, moved[:, 2] - points[top, 2])
-
-    values = motion.vec.FV().NumPy()[: mesh.nv].copy()
+    motion, movable = _harmonic_motion(mesh, top, moved[:, 2] - points[top, 2])
+    values = raise_smallest_jacobians(*_tetrahedra(mesh), motion.vec.FV().NumPy()[: mesh.nv], movable)
+    motion.vec.FV().NumPy()[: mesh.nv] = values
     jacobian, where = min_jacobian(mesh, values)
     if not jacobian > MIN_JACOBIAN:
         raise DeformedMeshError(
