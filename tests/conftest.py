@@ -7,8 +7,8 @@ import functools
 import ngsolve as ng
 import pytest
 
-from rfasim.config import build_scenario
 from rfasim.geometry.meshing import generate_mesh
+from rfasim.verification.checks import coarse_scenario
 
 ng.SetNumThreads(2)
 
@@ -20,10 +20,7 @@ def scenario(**sections):
     """A coarse scenario with the given section overrides; unless overridden, the catheter is at
     the prescribed indentation and the blood is still (the contact and flow stages have their
     own tests, and full-pipeline tests switch them on)."""
-    overrides = {"mesh": {"resolution": "coarse"}, "placement": {"method": "prescribed"}, "flow": {"model": "still"}}
-    for name, values in sections.items():
-        overrides[name] = overrides.get(name, {}) | values
-    return build_scenario(overrides=overrides)
+    return coarse_scenario(**sections)
 
 
 @functools.lru_cache(maxsize=None)

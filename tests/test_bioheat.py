@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 
 import ngsolve as ng
 import pytest
@@ -10,59 +9,22 @@ import pytest
 from rfasim.config import build_scenario
 from rfasim.materials.tissue import Tissue
 from rfasim.physics.bioheat import HeatSolver
-from tests.mms import FACES, cube_mesh, divergence, errors, gradient, rates
-
-HEAT_CAPACITY = 2.0
-CONDUCTIVITY = 1 + ng.x**2 + 0.5 * ng.y * ng.z
-SHAPE = ng.sin(math.pi * ng.x) * ng.cos(0.5 * math.pi * ng.y) * ng.exp(ng.z)
+from rfasim.verification.checks import MMS_SIZES, energy_balance
+from rfasim.verification.mms import FACES, convergence, cube_mesh, heat_error
 
 
-VELOCITY = ng.CF((1.0, 0.5, 0.0))
-
-
-def solve_mms(h: float, order: int, steps: int = 2, dt: float = 0.5, velocity=None):
-    """T*(x, t) = (1 + t)·s(x): implicit Euler is exact in time for it, so the error is spatial."""
-    mesh = cube_mesh(h)
-    solver = HeatSolver(mesh, order, FACES, lambda T: ng.CF(HEAT_CAPACITY), lambda T: CONDUCTIVITY, velocity)
-    time = ng.Parameter(0.0)
-    exact = (1 + time) * SHAPE
-    source = HEAT_CAPACITY * SHAPE - (1 + time) * divergence(CONDUCTIVITY * gradient(SHAPE))
-    if velocity is not None:
-        source = source + HEAT_CAPACITY * (1 + time) * (velocity * gradient(SHAPE))
-    temperature = solver.new_field(0.0)
-    temperature.Set(exact)
-    for n in range(1, steps + 1):
-        time.Set(n * dt)
-        temperature = solver.step(temperature, dt, source, exact)
-    return solver.space.ndof, errors(mesh, temperature, exact, order)
-
-
-@pytest.mark.parametrize("velocity", [None, VELOCITY], ids=["diffusion", "advection"])
-@pytest.mark.parametrize("order, sizes", [(1, (0.4, 0.2, 0.1)), (2, (0.5, 0.25, 0.125))])
-def test_heat_converges_at_the_optimal_rate(order, sizes, velocity):
-    results = [solve_mms(h, order, velocity=velocity) for h in sizes]
-    ndofs = [n for n, _ in results]
-    l2 = rates(ndofs, [l2_error for _, (l2_error, _) in results])
-    h1 = rates(ndofs, [h1_error for _, (_, h1_error) in results])
-    assert l2[-1] > order + 1 - 0.25, l2
-    assert h1[-1] > order - 0.2, h1
+@pytest.mark.parametrize("advected", [False, True], ids=["diffusion", "advection"])
+@pytest.mark.parametrize("order, sizes", [(1, MMS_SIZES[1]), (2, MMS_SIZES[2])])
+def test_heat_converges_at_the_optimal_rate(order, sizes, advected):
+    study = convergence(heat_error, sizes, order, advected=advected)
+    assert study.l2_rates[-1] > order + 1 - 0.25, study.l2_rates
+    assert study.h1_rates[-1] > order - 0.2, study.h1_rates
 
 
 def test_energy_balance_with_insulated_boundary():
     """With no Dirichlet boundary, each step adds exactly Δt∫q: ∫ρc(Tⁿ)(Tⁿ⁺¹ − Tⁿ) = Δt∫q."""
-    mesh = cube_mesh(0.3)
-    tissue = Tissue(build_scenario().materials.tissue, 37.0)
-    solver = HeatSolver(mesh, 1, "", tissue.heat_capacity, tissue.thermal_conductivity)
-    source = 1e6 * (ng.x + 0.5)  # linear: the solver's quadrature integrates q·v exactly
-    temperature = solver.new_field(37.0)
-    dt = 2.0
-    injected = dt * ng.Integrate(source, mesh)
-    for _ in range(3):
-        following = solver.step(temperature, dt, source, ng.CF(37.0))
-        stored = ng.Integrate(tissue.heat_capacity(temperature) * (following - temperature), mesh, order=6)
-        assert stored == pytest.approx(injected, rel=1e-8)
-        temperature = following
-    assert ng.Integrate(temperature, mesh) > 37.0
+    (check,) = energy_balance()
+    assert check.passed and check.measured < 1e-8
 
 
 def test_uniform_state_is_steady():

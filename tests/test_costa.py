@@ -13,10 +13,8 @@ from netgen.occ import Box, OCCGeometry, Pnt
 
 from rfasim.config.schema import MechanicsConfig
 from rfasim.materials.costa import COEFFICIENT_SETS, CostaCoefficients, CostaLaw
-from rfasim.physics.contact import ContactSettings, ContactSolver
+from rfasim.verification.checks import hertz_contact
 
-RADIUS = 2.33e-3 / 2  # 7 Fr tip
-THICKNESS = 20e-3
 
 ng.SetNumThreads(2)
 
@@ -147,37 +145,16 @@ def test_hertz_limit_of_the_contact_solver():
     """Rigid sphere on a thick nearly incompressible block, small-strain limit of the law.
 
     Isotropic set b_ij = b: Q = b Ē:Ē and, for small strain, Ψ ≈ C b ε_dev:ε_dev + κ (tr ε)²,
-    i.e. μ = C b and K = 2κ (derived in rfasim.materials.costa, checked in test_costa). With a
-    small b (0.1) and C = 103 kPa the exponential stays linear (Q ~ 1e-3): μ = 10.3 kPa,
-    K = 1 MPa, ν = (3K − 2μ)/(2(3K + μ)) = 0.4949, E* = 2μ/(1 − ν) (→ 4μ as ν → ½).
-    Hertz: F = (4/3) E* √R δ^{3/2} (incompressible: (16/3) μ √R δ^{3/2}); δ/R = 0.03–0.06, contact
-    radius a = √(Rδ) ≈ 0.2–0.3 mm, block 20 mm (a/H ≈ 0.014: a finite-thickness correction
-    ~1.5 %, Dimitriadis et al. 2002).
+    i.e. μ = C b and K = 2κ (derived in rfasim.materials.costa, checked above). With a small b
+    (0.1) and C = 103 kPa the exponential stays linear (Q ~ 1e-3): μ = 10.3 kPa, K = 1 MPa,
+    ν = 0.4949, E* = 2μ/(1 − ν). Hertz: F = (4/3) E* √R δ^{3/2} at δ/R = 0.03–0.06 (contact
+    radius ≈ 0.2–0.3 mm, block 20 mm: finite-thickness correction ~1.5 %, Dimitriadis et al.
+    2002), a² = Rδ, F ∝ δ^{3/2} (verification.checks.hertz_contact, the report's rows).
     """
-    mu, bulk = 10.3e3, 1e6
-    law = CostaLaw(stiffness=mu / 0.1, bulk_modulus=bulk / 2, b=CostaCoefficients.isotropic(0.1))
-    assert law.small_strain_shear_modulus() == pytest.approx(mu)
-    nu = (3 * bulk - 2 * mu) / (2 * (3 * bulk + mu))
-    e_star = 2 * mu / (1 - nu)
-    settings = ContactSettings(
-        push_direction="vertical", block_radius_mm=20.0, contact_h_mm=0.08, refine_indentation_mm=0.07,
-        refine_margin_mm=0.02, refine_depth_mm=0.0, max_h_mm=5.0, grading=0.4, penalty_factor=300.0,
-    )
-    hertz = ContactSolver(law, RADIUS, 0.0, THICKNESS, 40e-3, settings)
-    forces, depths = [], []
-    for ratio in (0.03, 0.06):
-        delta = ratio * RADIUS
-        state = hertz.solve_displacement(delta)
-        expected = 4 / 3 * e_star * math.sqrt(RADIUS) * delta**1.5
-        incompressible = 16 / 3 * mu * math.sqrt(RADIUS) * delta**1.5
-        print(f"δ/R={ratio}: F={state.force:.4e} N, Hertz {expected:.4e} (ν=½: {incompressible:.4e}), "
-              f"ratio {state.force / expected:.4f}, area {state.contact_area_mm2:.4f} mm² vs πRδ {math.pi * RADIUS * delta / 1e-6:.4f}, "
-              f"ndof {state.ndof}, {state.wall_time_s:.1f} s")
-        assert state.converged
-        assert state.force == pytest.approx(expected, rel=0.05)
-        assert state.force == pytest.approx(incompressible, rel=0.05)
-        assert state.contact_area == pytest.approx(math.pi * RADIUS * delta, rel=0.2)  # a² = Rδ (the 1 µm gap tolerance widens the patch)
-        forces.append(state.force)
-        depths.append(delta)
-    exponent = math.log(forces[1] / forces[0]) / math.log(depths[1] / depths[0])
-    assert exponent == pytest.approx(1.5, abs=0.1)
+    law = CostaLaw(stiffness=10.3e3 / 0.1, bulk_modulus=1e6 / 2, b=CostaCoefficients.isotropic(0.1))
+    assert law.small_strain_shear_modulus() == pytest.approx(10.3e3)
+    checks = hertz_contact()
+    for check in checks:
+        print(check.quantity, check.measured, check.expected)
+    assert [c.quantity for c in checks if not c.passed] == []
+    assert len(checks) == 5

@@ -24,6 +24,7 @@ from rfasim.physics.flow import (
 QUICK = FlowSolverSettings(max_iterations=3)
 #: a short transient mean: mass conservation does not depend on the window either
 QUICK_MEAN = FlowSolverSettings(mode="transient_mean", steps=3, average_steps=2)
+from rfasim.verification.checks import mass_balance_checks
 from tests.conftest import scenario
 
 
@@ -54,8 +55,7 @@ def _flow(rate: float):
 @pytest.mark.parametrize("rate", [17.0, 2.0])
 def test_mass_conservation_on_the_catheter_mesh(rate):
     d = _flow(rate).diagnostics
-    assert d["irrigation_flux_ml_min"] == pytest.approx(rate, rel=0.01)
-    assert abs(d["mass_imbalance"]) < 1e-3
+    assert [c.quantity for c in mass_balance_checks(d, rate) if not c.passed] == []
     assert d["chamber_inflow_m3_s"] > 0
 
 

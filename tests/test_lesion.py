@@ -187,7 +187,6 @@ def test_single_tet_fraction_matches_divided_difference(u, c):
 
 def test_single_tet_fraction_quasi_monte_carlo():
     """Sobol' points mapped uniformly into a tet (sorted-uniform barycentrics)."""
-    xyz = np.array([[0.0, 0.0, 0.0], [1.0, 0.2, 0.0], [0.3, 1.1, 0.1], [0.2, 0.4, 0.9]])
     s = np.sort(qmc.Sobol(3, scramble=True, seed=1).random_base2(17), axis=1)
     bary = np.column_stack([s[:, 0], s[:, 1] - s[:, 0], s[:, 2] - s[:, 1], 1.0 - s[:, 2]])
     for u, c in [([0.0, 1.0, 2.0, 3.0], 0.7), ([0.0, 1.0, 2.0, 3.0], 1.5),

@@ -133,6 +133,10 @@ def test_study_completes_and_writes_every_output(killed_study):
         with np.load(case / PLANE_FILE) as plane:
             assert {"x_mm", "z_mm", "region", "temperature_c", "electric_field_v_per_m", "lesion_field"} <= set(plane.files)
             assert plane["temperature_c"].shape == plane["x_mm"].shape and np.nanmax(plane["temperature_c"]) > 37.5
+            surface = plane["surface_lesion_field"]  # top view of the damage on the undeformed surface
+            assert surface.shape == plane["surface_x_mm"].shape and np.isfinite(surface).mean() > 0.9
+            assert 0.0 <= np.nanmin(surface) and np.nanmax(surface) <= 1.0
+            assert "streamline_starts_mm" not in plane.files  # still blood: no saline streamlines
     csv_rows = list(csv.DictReader((out / "results.csv").open()))
     assert [float(r["angle_deg"]) for r in csv_rows] == [0.0, 30.0, 90.0]
     assert [r["status"] for r in csv_rows] == ["ok", "ok", "failed"]
@@ -285,3 +289,27 @@ def test_unreachable_scheduler_is_one_line(tmp_path, monkeypatch):
     assert result.exit_code == 2, result.output
     assert result.stderr.strip().splitlines()[-1].startswith("rfasim: error: cannot connect to the dask scheduler tcp://127.0.0.1:9")
     assert not (tmp_path / "out").exists()
+
+
+def test_fig3_draws_streamlines_and_the_surface_damage(tmp_path):
+    """The panel's flow and top-view branches, on synthetic samples: blood above z = 0 moving in
+    +x, a tissue lesion below, a round surface lesion of radius 2 mm."""
+    from types import SimpleNamespace
+
+    from rfasim.geometry import names
+    from rfasim.study import fig3_panel
+
+    x, z = np.meshgrid(np.linspace(-5, 5, 101), np.linspace(-5, 3, 81))
+    sx, sy = np.meshgrid(np.linspace(-4, 4, 41), np.linspace(-4, 4, 41))
+    blood, tissue = (float(names.SUBDOMAINS.index(n)) for n in (names.BLOOD, names.TISSUE))
+    plane = {
+        "x_mm": x, "z_mm": z, "region": np.where(z > 0, blood, tissue),
+        "temperature_c": 37 + 40 * np.exp(-(x**2 + z**2) / 4), "lesion_field": np.exp(-(x**2 + z**2) / 4),
+        "velocity_x": np.where(z > 0, 0.5, 0.0), "velocity_z": np.zeros_like(x),
+        "streamline_starts_mm": np.array([[-4.0, 1.0]]), "lesion_threshold": np.array(0.5),
+        "surface_x_mm": sx, "surface_y_mm": sy, "surface_lesion_field": np.exp(-(sx**2 + sy**2) / 5.77),
+    }
+    study = SimpleNamespace(grid=SimpleNamespace(forces_g=[10.0, 20.0], angles_deg=[0.0]))
+    path = tmp_path / "fig3.png"
+    fig3_panel(study, [], {(10.0, 0.0): plane}, path)  # 20 g has no result: a blank pair of panels
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,4 +1,4 @@
-"""Command-line interface: ``rfasim run``, ``rfasim config``, ``rfasim calibrate``."""
+"""Command-line interface: ``rfasim run``, ``config``, ``calibrate``, ``study``, ``validate``."""
 
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ from rfasim.cli_support import EXIT_BAD_INPUT, EXIT_SOLVER_FAILURE, Resolution, 
 from rfasim.config.schema import Scenario
 from rfasim.physics.checkpoint import CheckpointStore
 from rfasim.study import study_command
+from rfasim.verification.report import validate_command
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="rfasim: cardiac RF ablation simulator.")
 console = Console(stderr=True)
@@ -155,6 +156,7 @@ def calibrate(
 
 
 app.command("study")(study_command)
+app.command("validate")(validate_command)
 
 if __name__ == "__main__":
     app()

@@ -44,6 +44,7 @@ import numpy as np
 import typer
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from rfasim.atomic import atomic_write, write_text
 from rfasim.cli_support import Resolution, fail
 from rfasim.config import ConfigError, Scenario, build_scenario, scenario_to_json
 from rfasim.config.loader import first_error_line, merge_tables, read_toml
@@ -60,6 +61,8 @@ KEY_LENGTH = 16
 SCHEDULER_TIMEOUT = "20s"
 #: grid spacing of the stored plane samples [mm] (the report figures use 0.05 mm)
 PLANE_STEP_MM = 0.1
+#: half-width [mm] of the top view of the surface damage in the Fig. 3 panel
+SURFACE_HALF_WIDTH_MM = 6.0
 
 #: the one published Table 2 entry (paper: 10 g, 0°); the rest are withheld for blind validation
 PUBLISHED = {(10.0, 0.0): {"depth_mm": 4.86, "width_mm": 7.26, "volume_mm3": 130.6}}
@@ -196,22 +199,27 @@ def is_complete(folder: Path, scenario_json: str) -> bool:
 
 
 def sample_case_plane(run) -> dict[str, np.ndarray]:
-    """|E| and T at RF off and the final lesion quantity on the xz-plane (as the report figures)."""
-    from rfasim.report.fields import snapshot_fields
+    """What the panels draw of one case: |E| and T at RF off, the final lesion quantity and the RF
+    phase's in-plane velocity on the xz-plane (lab frame: a moved mesh is sampled at the base
+    points its motion carries there), the saline streamline starts, and the top view of the
+    surface damage in reference coordinates."""
+    from rfasim.report.fields import plane_flow, snapshot_fields, surface_lesion_map
     from rfasim.report.figures import sample_plane
 
     et = run.electrothermal
     rf_off, final = snapshot_fields(run, et.rf_off), snapshot_fields(run, et.final)
-    sampled = sample_plane(
-        run.mesh,
-        {
-            "temperature_c": rf_off["temperature_c"],
-            "electric_field_v_per_m": rf_off["electric_field_v_per_m"],
-            "lesion_field": final["lesion_field"],
-        },
-        step_mm=PLANE_STEP_MM,
-    )
+    velocity, starts = plane_flow(run)
+    fields = {
+        "temperature_c": rf_off["temperature_c"],
+        "electric_field_v_per_m": rf_off["electric_field_v_per_m"],
+        "lesion_field": final["lesion_field"],
+    } | velocity
+    sampled = sample_plane(run.mesh, fields, step_mm=PLANE_STEP_MM,
+                           to_base=None if run.deformed is None else run.deformed.base_points)
+    sampled |= surface_lesion_map(run, SURFACE_HALF_WIDTH_MM, PLANE_STEP_MM)
     arrays = {name: np.asarray(values, dtype=np.float32) for name, values in sampled.items()}
+    if starts is not None:
+        arrays["streamline_starts_mm"] = np.asarray(starts, dtype=np.float32)
     arrays["lesion_threshold"] = np.array(run.scenario.lesion.threshold)
     arrays["rf_off_time_s"] = np.array(et.rf_off.time)
     return arrays
@@ -415,25 +423,6 @@ def run_study(study: Study, out: Path, client=None, *, workers: int = 2, schedul
 # --------------------------------------------------------------------------- outputs
 
 
-def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """``write(tmp)`` then rename onto ``path``: readers see the old file or the new, never half."""
-    from rfasim.report.writer import current_umask  # lazy: keeps CLI start-up free of NGSolve
-    handle, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(handle)
-    tmp = Path(name)
-    try:
-        write(tmp)
-        tmp.chmod(0o666 & ~current_umask())  # mkstemp makes 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
-def _write_text(path: Path, text: str) -> None:
-    _atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
-
-
 def _scalar(value: Any) -> bool:
     return value is None or isinstance(value, (str, int, float, bool))
 
@@ -517,7 +506,7 @@ def _blank(ax, text: str) -> None:
 def _save(fig, path: Path) -> None:
     import matplotlib.pyplot as plt
 
-    _atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
 
 
@@ -557,7 +546,10 @@ def fig1_panel(study: Study, rows: list[dict], planes: dict, path: Path) -> None
 
 
 def fig3_panel(study: Study, rows: list[dict], planes: dict, path: Path) -> None:
-    """Fig. 3: T at RF off with the final lesion (white contour); rows tilts, columns forces."""
+    """Fig. 3: per case (rows tilts, column pairs forces) the xz-section with T at RF off, the
+    final lesion (white) and the saline streamlines from the in-plane pores (blue), and beside
+    it the top view of the irreversible surface damage (the lesion quantity on the undeformed
+    tissue surface, the lesion threshold as a white contour)."""
     from rfasim.report.figures import catheter_mask
     import matplotlib
 
@@ -567,27 +559,48 @@ def fig3_panel(study: Study, rows: list[dict], planes: dict, path: Path) -> None
     from rfasim.geometry import names
 
     forces, angles = study.grid.forces_g, study.grid.angles_deg
-    fig, axes = plt.subplots(len(angles), len(forces), figsize=(4.2 * len(forces) + 1.2, 2.9 * len(angles) + 0.6),
-                             squeeze=False, layout="constrained")
+    fig, axes = plt.subplots(len(angles), 2 * len(forces), figsize=(6.4 * len(forces) + 1.6, 2.9 * len(angles) + 0.6),
+                             squeeze=False, layout="constrained", gridspec_kw={"width_ratios": [1.6, 1.0] * len(forces)})
     tmax = max([60.0] + [float(np.nanmax(np.where(catheter_mask(p), np.nan, p["temperature_c"]))) for p in planes.values()])
     levels = np.linspace(37.0, tmax, 30)
-    image = None
+    image = damage = None
     for i, angle in enumerate(angles):
         for j, force in enumerate(forces):
-            ax, plane = axes[i, j], planes.get((force, angle))
+            section, top, plane = axes[i, 2 * j], axes[i, 2 * j + 1], planes.get((force, angle))
             if plane is None:
-                _blank(ax, f"{force:g} g, {angle:g}°: no result")
+                _blank(section, f"{force:g} g, {angle:g}°: no result")
+                _blank(top, "")
                 continue
+            threshold = float(plane["lesion_threshold"])
             temperature = np.ma.masked_where(catheter_mask(plane), plane["temperature_c"])
-            image = ax.contourf(plane["x_mm"], plane["z_mm"], temperature, levels=levels, cmap="inferno", extend="both")
+            image = section.contourf(plane["x_mm"], plane["z_mm"], temperature, levels=levels, cmap="inferno", extend="both")
             tissue = plane["region"] == names.SUBDOMAINS.index(names.TISSUE)
             lesion = np.where(tissue, plane["lesion_field"], 0.0)
-            if lesion.max() >= float(plane["lesion_threshold"]):
-                ax.contour(plane["x_mm"], plane["z_mm"], lesion, levels=[float(plane["lesion_threshold"])], colors="white", linewidths=1.2)
-            _decorate(ax, plane, f"{force:g} g, {angle:g}°")
+            if lesion.max() >= threshold:
+                section.contour(plane["x_mm"], plane["z_mm"], lesion, levels=[threshold], colors="white", linewidths=1.2)
+            if "streamline_starts_mm" in plane and "velocity_x" in plane:
+                fluid = np.isin(plane["region"], [names.SUBDOMAINS.index(n) for n in names.FLUID])
+                ux, uz = (np.where(fluid, plane[k], 0.0).astype(float) for k in ("velocity_x", "velocity_z"))
+                section.streamplot(plane["x_mm"][0].astype(float), plane["z_mm"][:, 0].astype(float), ux, uz,
+                                   start_points=plane["streamline_starts_mm"].astype(float), color="deepskyblue",
+                                   linewidth=0.7, arrowsize=0.5, density=4, integration_direction="forward")
+            _decorate(section, plane, f"{force:g} g, {angle:g}°: section")
+            if "surface_lesion_field" in plane:
+                x, y, surface = plane["surface_x_mm"], plane["surface_y_mm"], plane["surface_lesion_field"]
+                damage = top.pcolormesh(x, y, np.ma.masked_invalid(surface), vmin=0.0, vmax=1.0, cmap="magma", shading="auto")
+                if np.nanmax(surface) >= threshold:
+                    top.contour(x, y, np.nan_to_num(surface), levels=[threshold], colors="white", linewidths=1.0)
+                top.set_aspect("equal")
+                top.set_title("surface damage (top view)", fontsize=9)
+            else:
+                _blank(top, "no surface map")
     if image is not None:
-        fig.colorbar(image, ax=axes, label="T at RF off [°C]", shrink=0.8, ticks=np.arange(40.0, tmax + 0.1, 10.0 if tmax > 80 else 5.0))
-    fig.suptitle("T at RF off, final lesion (white)", fontsize=10)
+        fig.colorbar(image, ax=axes[:, 0::2], label="T at RF off [°C]", shrink=0.8,
+                     ticks=np.arange(40.0, tmax + 0.1, 10.0 if tmax > 80 else 5.0))
+    if damage is not None:
+        fig.colorbar(damage, ax=axes[:, 1::2], label="lesion quantity on the surface", shrink=0.8)
+    fig.suptitle("T at RF off, final lesion (white), saline streamlines (blue); surface damage in reference x, y [mm]",
+                 fontsize=10)
     _save(fig, path)
 
 
@@ -595,9 +608,9 @@ def write_outputs(study: Study, rows: list[dict], out: Path) -> None:
     """results.json, results.csv, table2.md and the two panels, each written atomically."""
     meta = {"forces_g": study.grid.forces_g, "angles_deg": study.grid.angles_deg,
             "tilt_direction": study.tilt_direction, "resolution": study.resolution}
-    _write_text(out / "results.json", json.dumps({"study": meta, "rows": rows}, indent=2, allow_nan=True))
-    _write_text(out / "results.csv", results_csv(rows))
-    _write_text(out / "table2.md", table2_markdown(study, rows))
+    write_text(out / "results.json", json.dumps({"study": meta, "rows": rows}, indent=2, allow_nan=True))
+    write_text(out / "results.csv", results_csv(rows))
+    write_text(out / "table2.md", table2_markdown(study, rows))
     planes = _load_planes(out, rows)
     fig1_panel(study, rows, planes, out / "fig1_electric_field.png")
     fig3_panel(study, rows, planes, out / "fig3_temperature_lesion.png")

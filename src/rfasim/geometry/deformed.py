@@ -93,6 +93,7 @@ class DeformedDomain:
     min_jacobian: float
     inverse_iterations: int
     inverse_residual: float  # max |X + u(X) − x| over tissue vertices [m]
+    smoothed_vertices: int = 0  # vertices whose harmonic motion the local smoothing changed
 
     def diagnostics(self) -> dict[str, float]:
         return {
@@ -101,6 +102,7 @@ class DeformedDomain:
             "mesh_min_jacobian": self.min_jacobian,
             "reference_map_iterations": self.inverse_iterations,
             "reference_map_residual_um": self.inverse_residual * 1e6,
+            "mesh_smoothed_vertices": self.smoothed_vertices,
         }
 
     def base_points(self, points: np.ndarray, iterations: int = 8) -> np.ndarray:
@@ -330,7 +332,8 @@ def deformed_mesh(scenario: Scenario, contact: ContactResult) -> DeformedDomain:
     moved[:, 2] = height(moved[:, 0], moved[:, 1])
     moved = _limit_to_blood_film(points[top], moved, meshed.tip_centre, meshed.axis, radius)
     motion, movable = _harmonic_motion(mesh, top, moved[:, 2] - points[top, 2])
-    values = raise_smallest_jacobians(*_tetrahedra(mesh), motion.vec.FV().NumPy()[: mesh.nv], movable)
+    harmonic = motion.vec.FV().NumPy()[: mesh.nv].copy()
+    values = raise_smallest_jacobians(*_tetrahedra(mesh), harmonic, movable)
     motion.vec.FV().NumPy()[: mesh.nv] = values
     jacobian, where = min_jacobian(mesh, values)
     if not jacobian > MIN_JACOBIAN:
@@ -347,4 +350,5 @@ def deformed_mesh(scenario: Scenario, contact: ContactResult) -> DeformedDomain:
     reference = lab.copy()
     reference[tissue], iterations, residual = reference_positions(contact, lab[tissue])
     interface = ng.Integrate(1, mesh, ng.BND, definedon=mesh.Boundaries(f"{names.ELECTRODE_TISSUE}|{names.SHAFT_TISSUE}"))
-    return DeformedDomain(meshed, motion, reference, cut, surface_z, float(interface), jacobian, iterations, residual)
+    return DeformedDomain(meshed, motion, reference, cut, surface_z, float(interface), jacobian, iterations, residual,
+                          int(np.count_nonzero(values != harmonic)))

@@ -119,6 +119,14 @@ class PotentialSolver:
         )
 
 
+    def ground_current(self, sigma: ng.CoefficientFunction, potential: ng.GridFunction) -> float:
+        """Current [A] into the ground boundary: minus the discrete reaction −Σ_{i ∈ ground} (AΦ)_i."""
+        flux = potential.vec.CreateVector()
+        flux.data = self._forms(sigma).mat * potential.vec
+        ground = np.flatnonzero(np.array(self.space.GetDofs(self.ground), dtype=bool))
+        return -float(np.sum(flux.FV().NumPy()[ground]))
+
+
 def joule_heating(sigma: ng.CoefficientFunction, potential: ng.GridFunction) -> ng.CoefficientFunction:
     """Heat source q = σ|∇Φ|² [W/m³]."""
     return sigma * ng.grad(potential) ** 2

@@ -7,6 +7,7 @@ from pathlib import Path
 import ngsolve as ng
 import numpy as np
 
+from rfasim.geometry.catheter import pore_outlets
 from rfasim.physics.electrothermal import Snapshot
 from rfasim.pipeline import RunResult, lesion_field
 
@@ -45,6 +46,34 @@ def flow_fields(run: RunResult) -> dict[str, ng.CoefficientFunction]:
         fields[f"velocity_m_s_irrigation_{rate:g}_ml_min"] = flow.velocity
         fields[f"pressure_pa_irrigation_{rate:g}_ml_min"] = density * flow.pressure
     return fields
+
+
+def plane_flow(run: RunResult) -> tuple[dict[str, ng.CoefficientFunction], np.ndarray | None]:
+    """The RF phase's in-plane velocity components (``velocity_x``, ``velocity_z``) [m/s] and the
+    saline streamline start points (x, z) [mm]: the pore outlets in the xz-plane through the axis.
+    ({}, None) with still blood."""
+    if not run.flow:
+        return {}, None
+    velocity = next(iter(run.flow.values())).velocity
+    outlets = pore_outlets(run.scenario.catheter, run.meshed.tip_centre, run.meshed.axis)
+    return {"velocity_x": velocity[0], "velocity_z": velocity[2]}, outlets[np.abs(outlets[:, 1]) < 1e-9][:, [0, 2]] * 1e3
+
+
+def surface_lesion_map(run: RunResult, half_width_mm: float, step_mm: float) -> dict[str, np.ndarray]:
+    """Top view of the irreversible surface damage: the final lesion quantity on the tissue's
+    upper surface, piecewise linear over its triangles in reference (undeformed) x, y, sampled on
+    a grid of ``step_mm`` over ±``half_width_mm`` (NaN off the surface)."""
+    from matplotlib.tri import LinearTriInterpolator, Triangulation
+
+    tissue = run.solver.tissue
+    values = np.zeros(len(tissue.reference_points))
+    values[tissue.vertices] = lesion_field(run.scenario, run.electrothermal.final.state)
+    ticks = np.arange(-half_width_mm, half_width_mm + step_mm / 2, step_mm)
+    xx, yy = np.meshgrid(ticks, ticks)
+    reference_mm = tissue.reference_points * 1e3
+    surface = Triangulation(reference_mm[:, 0], reference_mm[:, 1], tissue.surface_triangles)
+    sampled = LinearTriInterpolator(surface, values)(xx, yy)
+    return {"surface_x_mm": xx, "surface_y_mm": yy, "surface_lesion_field": np.ma.filled(sampled, np.nan)}
 
 
 def write_vtk(mesh: ng.Mesh, fields: dict[str, ng.CoefficientFunction], path: Path) -> Path:

@@ -9,14 +9,12 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
+from rfasim.atomic import current_umask
 from rfasim.config import scenario_to_json
-from rfasim.geometry.catheter import pore_outlets
 from rfasim.pipeline import RunResult
 from rfasim.report import figures
 from rfasim.report.contact_output import contact_figure, write_contact_vtk
-from rfasim.report.fields import flow_fields, snapshot_fields, write_vtk
+from rfasim.report.fields import flow_fields, plane_flow, snapshot_fields, write_vtk
 from rfasim.report.summary import summary, timeseries_csv
 
 
@@ -61,13 +59,10 @@ def _write_contents(run: RunResult, folder: Path) -> dict:
         "electric_field_v_per_m": rf_off["electric_field_v_per_m"],
         "lesion_field": final["lesion_field"],
     }
-    starts = None
     if run.flow:
         write_vtk(run.mesh, flow_fields(run), folder / "flow")
-        rf_velocity = next(iter(run.flow.values())).velocity
-        planar |= {"velocity_x": rf_velocity[0], "velocity_z": rf_velocity[2]}
-        outlets = pore_outlets(run.scenario.catheter, run.meshed.tip_centre, run.meshed.axis)
-        starts = outlets[np.abs(outlets[:, 1]) < 1e-9][:, [0, 2]] * 1e3
+    velocity, starts = plane_flow(run)
+    planar |= velocity
     if run.contact is not None:
         write_contact_vtk(run.contact, folder / "contact")
         contact_figure(run.contact, folder / "contact_patch.png")
@@ -81,13 +76,6 @@ def _write_contents(run: RunResult, folder: Path) -> dict:
     figures.field_figure(sampled, f"|E| at RF off; tilt {angle:g}°", folder / "electric_field.png")
     figures.timeseries_figure(et.timeseries, folder / "timeseries.png")
     return data
-
-
-def current_umask() -> int:
-    """The process umask (reading it means setting it: it is put straight back)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def write_run(run: RunResult, out: Path) -> dict:

@@ -1,0 +1,254 @@
+"""The verification items of docs/validation.md: each returns measured-versus-expected rows.
+
+Criteria: "at least" passes when measured ≥ expected − tolerance (convergence rates, which may
+exceed the theoretical order); "within" when |measured − expected| ≤ tolerance; "within
+relative" when |measured − expected| ≤ tolerance · |expected|.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import ngsolve as ng
+
+from rfasim.verification.mms import Convergence, convergence, heat_error, potential_error
+
+
+@dataclass(frozen=True)
+class Check:
+    """One measured quantity beside its expected value."""
+
+    section: str
+    quantity: str
+    measured: float
+    expected: float
+    tolerance: float
+    criterion: str  # "at least" | "within" | "within relative"
+    unit: str = ""
+    source: str = ""  # where the expected value comes from
+
+    @property
+    def passed(self) -> bool:
+        if not math.isfinite(self.measured):
+            return False
+        if self.criterion == "at least":
+            return self.measured >= self.expected - self.tolerance
+        if self.criterion == "within":
+            return abs(self.measured - self.expected) <= self.tolerance
+        if self.criterion == "within relative":
+            return abs(self.measured - self.expected) <= self.tolerance * abs(self.expected)
+        raise ValueError(f"unknown criterion {self.criterion!r}")
+
+    def row(self) -> dict:
+        numbers = {name: float(getattr(self, name)) for name in ("measured", "expected", "tolerance")}
+        return asdict(self) | numbers | {"passed": bool(self.passed)}
+
+
+#: mesh sizes of the manufactured-solution studies per element order (unit cube)
+MMS_SIZES = {1: (0.4, 0.2, 0.1), 2: (0.5, 0.25, 0.125)}
+#: how far below the theoretical order an observed rate may fall on these pre-asymptotic meshes
+L2_RATE_SLACK = 0.25
+H1_RATE_SLACK = 0.2
+
+
+def rate_checks(section: str, study: Convergence, source: str) -> list[Check]:
+    """The last-pair L2 and H1 rates of ``study`` against p + 1 and p."""
+    p, ndofs = study.order, study.ndofs
+    span = f"P{p}, ndof {ndofs[-2]} → {ndofs[-1]}"
+    return [
+        Check(section, f"L2 rate, {span}", float(study.l2_rates[-1]), p + 1, L2_RATE_SLACK, "at least", "", source),
+        Check(section, f"H1 rate, {span}", float(study.h1_rates[-1]), p, H1_RATE_SLACK, "at least", "", source),
+    ]
+
+
+def potential_convergence() -> list[Check]:
+    """Potential solver on the unit cube, manufactured solution φ* = sin(πx) cos(πy/2) eᶻ + 1
+    with σ = 1 + x² + yz/2, Dirichlet faces (driven, ground) and Robin faces (R = 0.5 Ω·m²),
+    P1 and P2 on three meshes each: the L2 error must fall at order p + 1 and the H1 error at
+    order p (rates of the last mesh pair)."""
+    section = "Electric potential: manufactured solution"
+    return [check for p in (1, 2)
+            for check in rate_checks(section, convergence(potential_error, MMS_SIZES[p], p), "a priori FEM estimate")]
+
+
+def heat_convergence() -> list[Check]:
+    """Bioheat solver on the unit cube, manufactured solution T* = (1 + t) sin(πx) cos(πy/2) eᶻ
+    (implicit Euler is exact in time for it), ρc = 2, k = 1 + x² + yz/2, without and with the
+    wind w = (1, 0.5, 0) (SUPG on), P1 and P2 on three meshes each: L2
+    order p + 1, H1 order p."""
+    checks = []
+    for advected in (False, True):
+        section = f"Heat: manufactured solution, {'advection–diffusion (SUPG)' if advected else 'diffusion'}"
+        for p in (1, 2):
+            study = convergence(heat_error, MMS_SIZES[p], p, advected=advected)
+            checks += rate_checks(section, study, "a priori FEM estimate")
+    return checks
+
+
+def energy_balance() -> list[Check]:
+    """Insulated cube, tissue properties: each step stores exactly what the source injects,
+    ∫ρc(Tⁿ)(Tⁿ⁺¹ − Tⁿ) = Δt ∫q (q linear, so the quadrature is exact)."""
+    from rfasim.config import build_scenario
+    from rfasim.materials.tissue import Tissue
+    from rfasim.physics.bioheat import HeatSolver
+    from rfasim.verification.mms import cube_mesh
+
+    mesh = cube_mesh(0.3)
+    tissue = Tissue(build_scenario().materials.tissue, 37.0)
+    solver = HeatSolver(mesh, 1, "", tissue.heat_capacity, tissue.thermal_conductivity)
+    source = 1e6 * (ng.x + 0.5)
+    dt = 2.0
+    injected = dt * ng.Integrate(source, mesh)
+    temperature = solver.new_field(37.0)
+    worst = 0.0
+    for _ in range(3):
+        following = solver.step(temperature, dt, source, ng.CF(37.0))
+        stored = ng.Integrate(tissue.heat_capacity(temperature) * (following - temperature), mesh, order=6)
+        worst = max(worst, abs(stored / injected - 1))
+        temperature = following
+    return [Check("Heat: energy balance (insulated, 3 steps)", "max |stored / injected − 1|", worst, 0.0, 1e-8,
+                  "within", "", "implicit Euler conserves energy exactly")]
+
+
+def coarse_scenario(**sections):
+    """The coarse default scenario at the prescribed indentation, still blood, plus overrides."""
+    from rfasim.config import build_scenario
+
+    overrides = {"mesh": {"resolution": "coarse"}, "placement": {"method": "prescribed"}, "flow": {"model": "still"}}
+    for name, values in sections.items():
+        overrides[name] = overrides.get(name, {}) | values
+    return build_scenario(overrides=overrides)
+
+
+def power_balance_checks(problem, scenario) -> list[Check]:
+    """For an :class:`~rfasim.physics.electrothermal.ElectroThermal` ``problem`` at body
+    temperature: the constant-power scaling delivers P, which splits into Joule heat in the
+    domain and the external resistance's share (∫σ|∇φ|² + ∫φ²/R = P); Kirchhoff: the electrode
+    current leaves through ground and the Robin boundary; V·I = P."""
+    solver = problem.potential
+    sigma = problem.conductivity(problem.heat.new_field(scenario.thermal.body_temperature_c))
+    state = solver.solve_at_power(sigma, scenario.protocol.power_w)
+    to_ground = solver.ground_current(sigma, state.potential)
+    through_robin = ng.Integrate(state.potential / solver.external_resistance, problem.mesh, ng.BND, definedon=solver.robin)
+    section = "Electric potential: power and current balance (coarse catheter mesh, 37 °C)"
+    power = scenario.protocol.power_w
+    return [
+        Check(section, "Joule + external power", state.power_volume + state.power_external, power, 1e-3,
+              "within relative", "W", "constant-power constraint (paper §2.4)"),
+        Check(section, "external share of the power", state.power_external / power, 0.0, 0.0, "at least", "",
+              "R > 0 dissipates"),
+        Check(section, "(ground + Robin current) / electrode current", (to_ground + through_robin) / state.current, 1.0,
+              1e-6, "within", "", "Kirchhoff (charge conservation)"),
+        Check(section, "ground current / electrode current", to_ground / state.current, 0.0, 1e-6, "within", "",
+              "the board insulates (σ = 1e-10 S/m): the current leaves through Γout"),
+        Check(section, "V · I (I from the discrete reaction at the electrode)", state.voltage * state.current, power,
+              1e-6, "within relative", "W", "P = ΦᵀAΦ = V·I when the free-dof residual vanishes"),
+    ]
+
+
+def power_balance() -> list[Check]:
+    """The electric problem on the coarse default catheter mesh at body temperature (37 °C): the
+    constant-power scaling must deliver P = 30 W, split into Joule heat in the domain and the
+    external resistance's share (∫σ|∇φ|² dV + ∫φ²/R dS = P); the electrode current must leave
+    through ground and the Robin boundary (Kirchhoff), practically all through the Robin one
+    since the board insulates; and the electrode's V·I equals P."""
+    from rfasim.geometry.meshing import generate_mesh
+    from rfasim.physics.electrothermal import ElectroThermal
+
+    scenario = coarse_scenario()
+    return power_balance_checks(ElectroThermal(generate_mesh(scenario).mesh, scenario), scenario)
+
+
+def mass_balance_checks(diagnostics: dict, rate: float) -> list[Check]:
+    """The divergence-free (RT0) projection makes the pore outflow equal the set irrigation rate
+    [mL/min] and the chamber's outflow equal its inflow (flow diagnostics of one phase)."""
+    section = f"Blood flow: mass balance at {rate:g} mL/min (coarse catheter mesh)"
+    return [
+        Check(section, "pore outflow", diagnostics["irrigation_flux_ml_min"], rate, 0.01, "within relative", "mL/min",
+              "set irrigation rate (paper §2.6); tolerance of issue 4"),
+        Check(section, "(outflow − inflow) / inflow", diagnostics["mass_imbalance"], 0.0, 1e-3, "within", "",
+              "incompressibility; tolerance of issue 4"),
+    ]
+
+
+def mass_balance() -> list[Check]:
+    """Blood flow with saline irrigation at 17 and 2 mL/min on the coarse catheter mesh (3 Picard
+    steps: mass conservation comes from the divergence-free RT0 projection, not from converging
+    the momentum): the pore outflow must equal the set irrigation rate and the chamber's
+    outflow its inflow."""
+    from rfasim.geometry.meshing import generate_mesh
+    from rfasim.physics.flow import FlowSolverSettings, solve_flow
+
+    scenario = coarse_scenario()
+    meshed = generate_mesh(scenario)
+    settings = FlowSolverSettings(max_iterations=3)
+    return [check for rate in (17.0, 2.0)
+            for check in mass_balance_checks(solve_flow(meshed.mesh, scenario, meshed, rate, settings=settings).diagnostics, rate)]
+
+
+def hertz_contact() -> list[Check]:
+    """Rigid sphere (7 Fr tip) on a thick, nearly incompressible block of the Costa law in its
+    small-strain limit (isotropic b = 0.1: μ = C b = 10.3 kPa, K = 2κ = 1 MPa, ν = 0.4949):
+    Hertz F = (4/3) E* √R δ^{3/2}, E* = 2μ/(1 − ν), at δ/R = 0.03 and 0.06, and the exponent."""
+    from rfasim.materials.costa import CostaCoefficients, CostaLaw
+    from rfasim.physics.contact import ContactSettings, ContactSolver
+
+    radius, thickness = 2.33e-3 / 2, 20e-3
+    mu, bulk = 10.3e3, 1e6
+    law = CostaLaw(stiffness=mu / 0.1, bulk_modulus=bulk / 2, b=CostaCoefficients.isotropic(0.1))
+    nu = (3 * bulk - 2 * mu) / (2 * (3 * bulk + mu))
+    e_star = 2 * mu / (1 - nu)
+    settings = ContactSettings(
+        push_direction="vertical", block_radius_mm=20.0, contact_h_mm=0.08, refine_indentation_mm=0.07,
+        refine_margin_mm=0.02, refine_depth_mm=0.0, max_h_mm=5.0, grading=0.4, penalty_factor=300.0,
+    )
+    solver = ContactSolver(law, radius, 0.0, thickness, 40e-3, settings)
+    section = "Contact: Hertz limit (sphere on a thick block, small strain)"
+    checks, forces, depths = [], [], []
+    for ratio in (0.03, 0.06):
+        delta = ratio * radius
+        state = solver.solve_displacement(delta)
+        hertz = 4 / 3 * e_star * math.sqrt(radius) * delta**1.5
+        force = state.force if state.converged else math.nan
+        checks += [
+            Check(section, f"force at δ/R = {ratio}", force * 1e3, hertz * 1e3, 0.05, "within relative", "mN",
+                  "Hertz (finite thickness ~1.5 %, Dimitriadis 2002)"),
+            Check(section, f"contact area at δ/R = {ratio}", state.contact_area * 1e6, math.pi * radius * delta * 1e6,
+                  0.2, "within relative", "mm²", "Hertz a² = Rδ (the 1 µm gap tolerance widens the patch)"),
+        ]
+        forces.append(force)
+        depths.append(delta)
+    exponent = math.log(forces[1] / forces[0]) / math.log(depths[1] / depths[0])
+    checks.append(Check(section, "exponent of F(δ)", exponent, 1.5, 0.1, "within", "", "Hertz F ∝ δ^{3/2}"))
+    return checks
+
+
+def navier_stokes_benchmark() -> list[Check]:
+    """Schäfer & Turek 2D-1 (steady, Re = 20) with the catheter problem's momentum solver, on the
+    docs' refined mesh (maxh 0.03, cylinder h 0.005, P2; docs/flow.md)."""
+    from rfasim.physics.flow import SCHAEFER_TUREK_2D1, schaefer_turek_2d1
+
+    result = schaefer_turek_2d1(maxh=0.03, cylinder_h=0.005, order=2)
+    section = "Blood flow: Schäfer–Turek 2D-1 benchmark"
+    source = "Schäfer & Turek (1996) reference"
+    ok = bool(result["converged"])
+    return [
+        Check(section, "drag coefficient c_D", result["drag"] if ok else math.nan, SCHAEFER_TUREK_2D1["drag"], 0.02,
+              "within relative", "", source),
+        Check(section, "lift coefficient c_L", result["lift"] if ok else math.nan, SCHAEFER_TUREK_2D1["lift"], 0.02,
+              "within relative", "", source),
+    ]
+
+
+#: every verification item, by the name ``rfasim validate --only`` takes
+CHECKS: dict[str, Callable[[], list[Check]]] = {
+    "potential_convergence": potential_convergence,
+    "heat_convergence": heat_convergence,
+    "energy_balance": energy_balance,
+    "power_balance": power_balance,
+    "mass_balance": mass_balance,
+    "hertz_contact": hertz_contact,
+    "navier_stokes_benchmark": navier_stokes_benchmark,
+}

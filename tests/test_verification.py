@@ -1,0 +1,68 @@
+"""``rfasim validate`` (verification/): criteria, the CLI, and that it reproduces the committed
+numbers of docs/validation.json (a cheap subset of its items)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from rfasim.cli import app
+from rfasim.verification import checks
+from rfasim.verification.checks import Check
+
+COMMITTED = Path(__file__).parents[1] / "docs" / "validation.json"
+#: the items the test reruns (seconds each); the others are in the committed report only
+CHEAP_ITEMS = ("potential_convergence", "energy_balance")
+
+runner = CliRunner()
+
+
+@pytest.mark.parametrize("measured, criterion, passed", [
+    (1.8, "at least", True), (1.74, "at least", False), (2.6, "at least", True),
+    (1.9, "within", True), (1.7, "within", False), (2.2, "within relative", True), (2.6, "within relative", False),
+    (math.nan, "within", False),
+])
+def test_check_criteria(measured, criterion, passed):
+    # expected 2, tolerance 0.25: at least ≥ 1.75; within |m − 2| ≤ 0.25; within relative |m − 2| ≤ 0.5
+    assert Check("s", "q", measured, 2.0, 0.25, criterion).passed is passed
+
+
+def test_validate_reproduces_the_committed_numbers(tmp_path):
+    out = tmp_path / "validation"
+    result = runner.invoke(app, ["validate", "--out", str(out), *[a for item in CHEAP_ITEMS for a in ("--only", item)]])
+    assert result.exit_code == 0, result.output
+    rows = json.loads((out / "validation.json").read_text())["checks"]
+    committed = [row for row in json.loads(COMMITTED.read_text())["checks"] if row["item"] in CHEAP_ITEMS]
+    assert [(r["section"], r["quantity"]) for r in rows] == [(r["section"], r["quantity"]) for r in committed]
+    for row, reference in zip(rows, committed):
+        assert row["measured"] == pytest.approx(reference["measured"], rel=1e-6, abs=1e-12), row["quantity"]
+        assert row["expected"] == reference["expected"] and row["passed"]
+    text = (out / "validation.md").read_text()
+    assert text.count("| pass |") == len(rows)
+
+
+def test_every_item_is_in_the_committed_report_and_passes():
+    rows = json.loads(COMMITTED.read_text())["checks"]
+    assert {row["item"] for row in rows} == set(checks.CHECKS)
+    assert all(row["passed"] for row in rows)
+
+
+def test_an_unknown_item_is_one_line_and_exit_2(tmp_path):
+    out = tmp_path / "validation"
+    result = runner.invoke(app, ["validate", "--out", str(out), "--only", "hertz"])
+    assert result.exit_code == 2
+    assert "unknown verification item 'hertz'" in result.output and len(result.output.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_a_failing_check_is_reported_and_exits_3(tmp_path, monkeypatch):
+    monkeypatch.setitem(checks.CHECKS, "broken", lambda: [Check("Broken", "value", 1.0, 2.0, 0.1, "within")])
+    out = tmp_path / "validation"
+    result = runner.invoke(app, ["validate", "--out", str(out), "--only", "broken"])
+    assert result.exit_code == 3
+    assert "FAILED: Broken: value" in result.output
+    assert "**FAIL**" in (out / "validation.md").read_text()
