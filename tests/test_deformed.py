@@ -56,17 +56,18 @@ def test_local_smoothing_untangles_a_squeezed_column_to_uniform_compression():
     movable = np.array([False, False, False, True, False])
     before = 1 + np.einsum("ei,ei->e", motion[tets], deformed.vertical_gradients(points, tets))
     assert before.min() == pytest.approx(-4.0)
-    smoothed = deformed.raise_smallest_jacobians(points, tets, motion, movable)
+    smoothed, jacobians = deformed.raise_smallest_jacobians(points, tets, motion, movable)
     assert smoothed[3] == pytest.approx(0.45, abs=1e-12)
     after = 1 + np.einsum("ei,ei->e", smoothed[tets], deformed.vertical_gradients(points, tets))
     assert after == pytest.approx(np.full(4, 0.5), abs=1e-12)
+    assert jacobians == pytest.approx(after, abs=1e-12)
     assert np.array_equal(smoothed[~movable], motion[~movable])
 
 
 def test_local_smoothing_leaves_motions_above_the_target_alone():
     points, tets = _split_column()
     motion = np.array([0.1, 0.1, 0.1, 0.08, 0.0])  # J ≥ 0.8 everywhere
-    smoothed = deformed.raise_smallest_jacobians(points, tets, motion, np.ones(5, dtype=bool))
+    smoothed, _ = deformed.raise_smallest_jacobians(points, tets, motion, np.ones(5, dtype=bool))
     assert np.array_equal(smoothed, motion)
 
 

@@ -234,10 +234,9 @@ def _harmonic_motion(mesh: ng.Mesh, top_vertices: np.ndarray, top_motion: np.nda
     return motion, free_mask(free)[: mesh.nv]
 
 
-def _tetrahedra(mesh: ng.Mesh) -> tuple[np.ndarray, np.ndarray]:
-    """Vertex coordinates (nv, 3) of the base mesh and the vertex indices (ne, 4) of its tetrahedra."""
-    points = np.asarray(mesh.ngmesh.Coordinates())
-    return points, mesh.ngmesh.Elements3D().NumPy()["nodes"][:, :4].astype(np.int64) - 1
+def _tetrahedra(mesh: ng.Mesh) -> np.ndarray:
+    """The vertex indices (ne, 4) of the mesh's tetrahedra."""
+    return mesh.ngmesh.Elements3D().NumPy()["nodes"][:, :4].astype(np.int64) - 1
 
 
 def vertical_gradients(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
@@ -249,13 +248,14 @@ def vertical_gradients(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
 
 
 def raise_smallest_jacobians(points: np.ndarray, tets: np.ndarray, motion: np.ndarray, movable: np.ndarray,
-                             target: float = BLOOD_FILM, max_sweeps: int = SMOOTHING_MAX_SWEEPS) -> np.ndarray:
+                             target: float = BLOOD_FILM, max_sweeps: int = SMOOTHING_MAX_SWEEPS) -> tuple[np.ndarray, np.ndarray]:
     """Local max–min smoothing of the P1 vertical motion ``motion`` (nv,): Gauss–Seidel sweeps
     over the ``movable`` vertices of tetrahedra with Jacobian J < ``target``. Each tetrahedron's
     J_e = α_e + β_e d_v is affine in the motion d_v of one of its vertices (β_e = ∂λ_v/∂z), so
     d_v is set to the maximiser of min_e J_e over its elements, within the range of its
     neighbours' motions (an intersection of a rising and a falling line, or a range end).
-    Stops when a sweep raises no vertex's local minimum. Returns the new motion."""
+    Stops when a sweep raises no vertex's local minimum. Returns the new motion and the
+    Jacobian 1 + ∂d/∂z of every tetrahedron under it."""
     gradients = vertical_gradients(points, tets)
     motion = motion.copy()
     jacobians = 1.0 + np.einsum("ei,ei->e", motion[tets], gradients)
@@ -282,16 +282,7 @@ def raise_smallest_jacobians(points: np.ndarray, tets: np.ndarray, motion: np.nd
                 improved = True
         if not improved:
             break
-    return motion
-
-
-def min_jacobian(mesh: ng.Mesh, vertical_motion: np.ndarray) -> tuple[float, np.ndarray]:
-    """Smallest 1 + ∂d/∂z over all (straight-sided) tetrahedra for the P1 vertical motion, and
-    the centroid [m] of that tetrahedron."""
-    points, tets = _tetrahedra(mesh)
-    jacobians = 1.0 + np.einsum("ei,ei->e", vertical_motion[tets], vertical_gradients(points, tets))
-    worst = int(np.argmin(jacobians))
-    return float(jacobians[worst]), points[tets[worst]].mean(axis=0)
+    return motion, jacobians
 
 
 def reference_positions(contact: ContactResult, lab_points: np.ndarray) -> tuple[np.ndarray, int, float]:
@@ -333,9 +324,11 @@ def deformed_mesh(scenario: Scenario, contact: ContactResult) -> DeformedDomain:
     moved = _limit_to_blood_film(points[top], moved, meshed.tip_centre, meshed.axis, radius)
     motion, movable = _harmonic_motion(mesh, top, moved[:, 2] - points[top, 2])
     harmonic = motion.vec.FV().NumPy()[: mesh.nv].copy()
-    values = raise_smallest_jacobians(*_tetrahedra(mesh), harmonic, movable)
+    tets = _tetrahedra(mesh)
+    values, jacobians = raise_smallest_jacobians(points, tets, harmonic, movable)
     motion.vec.FV().NumPy()[: mesh.nv] = values
-    jacobian, where = min_jacobian(mesh, values)
+    worst = int(np.argmin(jacobians))
+    jacobian, where = float(jacobians[worst]), points[tets[worst]].mean(axis=0)
     if not jacobian > MIN_JACOBIAN:
         raise DeformedMeshError(
             f"moving the mesh onto the deformed tissue surface degenerates an element (Jacobian {jacobian:.3f} "
