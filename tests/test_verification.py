@@ -66,3 +66,18 @@ def test_a_failing_check_is_reported_and_exits_3(tmp_path, monkeypatch):
     assert result.exit_code == 3
     assert "FAILED: Broken: value" in result.output
     assert "**FAIL**" in (out / "validation.md").read_text()
+
+
+def test_rerunning_one_item_replaces_its_rows_and_keeps_the_others(tmp_path, monkeypatch):
+    monkeypatch.setattr(checks, "CHECKS", {
+        "first": lambda: [Check("First", "a", 1.0, 1.0, 0.1, "within")],
+        "second": lambda: [Check("Second", "b", 2.0, 2.0, 0.1, "within")],
+    })
+    out = tmp_path / "validation"
+    assert runner.invoke(app, ["validate", "--out", str(out)]).exit_code == 0
+    monkeypatch.setitem(checks.CHECKS, "first", lambda: [Check("First", "a", 1.05, 1.0, 0.1, "within")])
+    assert runner.invoke(app, ["validate", "--out", str(out), "--only", "first"]).exit_code == 0
+    report = json.loads((out / "validation.json").read_text())
+    assert [(row["item"], row["measured"]) for row in report["checks"]] == [("first", 1.05), ("second", 2.0)]
+    assert list(report["wall_time_s"]) == ["first", "second"]
+    assert "## `second`" in (out / "validation.md").read_text()

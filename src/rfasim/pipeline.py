@@ -150,31 +150,56 @@ class RunResult:
         return self.meshed.indentation
 
 
+@dataclass
+class Configuration:
+    """What the stages before the electro-thermal one deliver: the mesh of the (deformed)
+    configuration, the contact and deformed-mesh artefacts and one flow field per irrigation phase.
+    It depends on the scenario but not on its protocol time steps, so studies of those reuse it."""
+
+    meshed: MeshedDomain
+    contact: ContactResult | None = None
+    deformed: DeformedDomain | None = None
+    flow: dict[float, FlowField] = field(default_factory=dict)
+
+    @property
+    def reference_points(self) -> np.ndarray | None:
+        return None if self.deformed is None else self.deformed.reference_points
+
+
+def configure(scenario: Scenario, log: StageLog) -> Configuration:
+    """Contact → deformed mesh (or the prescribed placement's mesh) → flow, timed in ``log``."""
+    contact = deformed = None
+    if scenario.placement.method == "mechanics":
+        _, contact = log.timed("contact", lambda: solve_contact(scenario, contact_settings(scenario)))
+        deformed = log.timed("deformed mesh", lambda: deformed_mesh(scenario, contact))
+        meshed = deformed.meshed
+    else:
+        meshed = log.timed("geometry+mesh", lambda: generate_mesh(scenario))
+    flow = log.timed("flow", lambda: solve_flow_phases(scenario, meshed)) if scenario.flow.model == "navier_stokes" else {}
+    return Configuration(meshed, contact, deformed, flow)
+
+
 def run_scenario(
-    scenario: Scenario, on_step: Callable[[float, float], None] | None = None, threads: int = 2,
+    scenario: Scenario, on_step: Callable[[float, float], None] | None = None, threads: int | None = 2,
     checkpoint_folder: Path | None = None, resume: bool = False, on_stage: Callable[[str], None] | None = None,
+    configuration: Configuration | None = None,
 ) -> RunResult:
     """Run every stage for ``scenario``; raises SolverDivergence rather than return a bad lesion.
 
     With ``checkpoint_folder`` the electro-thermal loop saves its state there every
     ``protocol.checkpoint_interval_s``; with ``resume`` it continues from the saved state
     (the stages before it are recomputed: they are deterministic). ``on_stage`` is told the
-    name of each stage as it starts."""
+    name of each stage as it starts; ``threads`` None keeps the current TaskManager thread count. A given ``configuration`` (from :func:`configure` of a
+    scenario that differs at most in its protocol) replaces the stages before the electro-thermal one."""
     start = time.perf_counter()
     log = StageLog(on_start=on_stage)
-    ng.SetNumThreads(threads)
+    if threads is not None:
+        ng.SetNumThreads(threads)
     with ng.TaskManager():
-        contact = deformed = None
-        if scenario.placement.method == "mechanics":
-            _, contact = log.timed("contact", lambda: solve_contact(scenario, contact_settings(scenario)))
-            deformed = log.timed("deformed mesh", lambda: deformed_mesh(scenario, contact))
-            meshed = deformed.meshed
-        else:
-            meshed = log.timed("geometry+mesh", lambda: generate_mesh(scenario))
-        mesh = meshed.mesh
-        flow = log.timed("flow", lambda: solve_flow_phases(scenario, meshed)) if scenario.flow.model == "navier_stokes" else {}
-        reference = None if deformed is None else deformed.reference_points
-        solver = log.timed("setup", lambda: ElectroThermal(mesh, scenario, flow, reference))
+        if configuration is None:
+            configuration = configure(scenario, log)
+        mesh = configuration.meshed.mesh
+        solver = log.timed("setup", lambda: ElectroThermal(mesh, scenario, configuration.flow, configuration.reference_points))
         store = None
         if checkpoint_folder is not None:
             fingerprint = mesh_fingerprint(np.asarray(mesh.ngmesh.Coordinates()), mesh.ne)
@@ -182,4 +207,5 @@ def run_scenario(
         state = store.load() if resume and store is not None else None
         result = log.timed("electro-thermal", lambda: solver.run(on_step, store, state))
         lesion = log.timed("lesion", lambda: measure(scenario, solver.tissue, result))
-    return RunResult(scenario, meshed, solver, result, lesion, log, time.perf_counter() - start, contact, deformed, flow)
+    c = configuration
+    return RunResult(scenario, c.meshed, solver, result, lesion, log, time.perf_counter() - start, c.contact, c.deformed, c.flow)

@@ -249,8 +249,12 @@ class ProtocolConfig(Section):
     power_w: float = quantity(30.0, "W", "paper §2.6", "RF power", gt=0)
     rf_duration_s: float = quantity(30.0, "s", "paper §2.6", "duration of RF delivery", gt=0)
     relaxation_s: float = quantity(60.0, "s", "choose (paper: 'long'; see docs/model.md)", "thermal relaxation after RF off", ge=0)
-    time_step_rf_s: float = quantity(0.5, "s", "choose (time-step study in docs)", "time step while RF is on", gt=0)
-    time_step_relaxation_s: float = quantity(2.0, "s", "choose", "time step during relaxation", gt=0)
+    time_step_rf_s: float = quantity(
+        1.0, "s", "choose (docs/validation.md, time_step_convergence: D, W, V within 2 % of Δt → 0)", "time step while RF is on", gt=0
+    )
+    time_step_relaxation_s: float = quantity(
+        4.0, "s", "choose (scaled with time_step_rf_s in the same study)", "time step during relaxation", gt=0
+    )
     checkpoint_interval_s: float = quantity(
         10.0, "s", "choose", "simulated time between restart checkpoints (0: none)", ge=0
     )

@@ -242,6 +242,44 @@ def navier_stokes_benchmark() -> list[Check]:
     ]
 
 
+#: the cases of the discretisation studies: the calibration case and the largest lesion of the study
+DISCRETISATION_CASES = ((10.0, 0.0), (20.0, 60.0))
+#: time-step levels, as factors on the default protocol steps (refinement ratio 2)
+TIME_STEP_FACTORS = (2.0, 1.0, 0.5)
+#: the most a converged discretisation may still change D, W or V (issue 6 acceptance)
+DISCRETISATION_TOLERANCE = 0.02
+
+
+def time_step_convergence() -> list[Check]:
+    """Time-step convergence of the lesion: D, W, V of 10 g / 0° (the calibration case) and of
+    20 g / 60° at the default resolution, with both protocol steps (RF, relaxation) scaled by 2,
+    1 and ½; the contact, mesh and flow are computed once per case. Richardson extrapolation of
+    the three levels (observed order p, Roache 1998) gives the Δt → 0 value that the default
+    step's value is compared with: it must lie within 2 % of it. Each row's quantity lists the
+    three levels (coarse to fine)."""
+    from rfasim.config import build_scenario
+    from rfasim.verification.discretisation import LESION_QUANTITIES, richardson, time_step_levels
+
+    checks = []
+    for force, angle in DISCRETISATION_CASES:
+        scenario = build_scenario(overrides={"placement": {"contact_force_g": force, "angle_deg": angle}})
+        levels = time_step_levels(scenario, TIME_STEP_FACTORS)
+        p = scenario.protocol
+        section = (f"Time-step convergence, {force:g} g / {angle:g}°, {scenario.mesh.resolution}; default Δt "
+                   f"{p.time_step_rf_s:g} s (RF) / {p.time_step_relaxation_s:g} s (relaxation)")
+        for quantity in LESION_QUANTITIES:
+            values = [getattr(level, quantity) for level in levels]
+            estimate = richardson(*values, ratio=2.0)
+            name, unit = quantity.rsplit("_", 1)
+            listed = " / ".join(f"{value:.4g}" for value in values)
+            checks.append(Check(
+                section, f"{name} at the default Δt (levels {listed}; order {estimate.order:.2f})",
+                values[1], estimate.extrapolated, DISCRETISATION_TOLERANCE, "within relative", unit.replace("mm3", "mm³"),
+                "Richardson extrapolation Δt → 0",
+            ))
+    return checks
+
+
 #: every verification item, by the name ``rfasim validate --only`` takes
 CHECKS: dict[str, Callable[[], list[Check]]] = {
     "potential_convergence": potential_convergence,
@@ -251,4 +289,5 @@ CHECKS: dict[str, Callable[[], list[Check]]] = {
     "mass_balance": mass_balance,
     "hertz_contact": hertz_contact,
     "navier_stokes_benchmark": navier_stokes_benchmark,
+    "time_step_convergence": time_step_convergence,
 }

@@ -49,11 +49,26 @@ INTRODUCTION = """# Verification and validation
 Written by `rfasim validate --out docs` (this file and validation.json beside it); do not edit by
 hand. Each item below states what it solves and what the exact answer is; its table gives the
 measured value, the expected one with the tolerance that counts as agreement, and the source of
-the expected value. Rerun a single item with `rfasim validate --only NAME --out DIR`.
+the expected value. Rerun a single item with `rfasim validate --only NAME --out DIR`: its rows
+replace that item's rows of the report already in DIR, the other items are kept.
 
 Criteria: "≥ e − t" for convergence rates (the observed order may exceed the theoretical one),
 "e ± t" absolute, "e ± t rel." relative.
 """
+
+
+def merged(previous: dict | None, rows: list[dict], timings: dict[str, float], order: list[str]) -> tuple[list[dict], dict[str, float]]:
+    """The rows and timings of a report ``previous`` (validation.json's content, or None) with
+    the items rerun now (``rows``, ``timings``) replacing theirs; items in ``order``, the
+    verification items' order; items no longer known are dropped."""
+    if previous is None:
+        return rows, timings
+    kept = [row for row in previous["checks"] if row["item"] not in timings]
+    all_rows = sorted(kept + rows, key=lambda row: order.index(row["item"]) if row["item"] in order else len(order))
+    all_rows = [row for row in all_rows if row["item"] in order]
+    all_timings = {name: (timings | previous["wall_time_s"])[name] for name in order
+                   if name in timings or name in previous["wall_time_s"]}
+    return all_rows, all_timings
 
 
 def markdown(rows: list[dict], timings: dict[str, float], descriptions: dict[str, str]) -> str:
@@ -98,12 +113,15 @@ def validate_command(
     import ngsolve as ng
 
     ng.SetNumThreads(threads)
+    report = out / "validation.json"
+    previous = json.loads(report.read_text()) if only and report.exists() else None
     rows, timings = run_checks(names, on_item=lambda name: print(f"rfasim validate: {name} …", flush=True))
-    out.mkdir(parents=True, exist_ok=True)
-    write_text(out / "validation.json", json.dumps({"checks": rows, "wall_time_s": timings}, indent=2, allow_nan=True))
-    descriptions = {name: inspect.getdoc(CHECKS[name]) or "" for name in names}
-    write_text(out / "validation.md", markdown(rows, timings, descriptions))
+    rows, timings = merged(previous, rows, timings, list(CHECKS))
     failed = [row for row in rows if not row["passed"]]
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(report, json.dumps({"checks": rows, "wall_time_s": timings}, indent=2, allow_nan=True))
+    descriptions = {name: inspect.getdoc(CHECKS[name]) or "" for name in timings}
+    write_text(out / "validation.md", markdown(rows, timings, descriptions))
     print(f"{len(rows) - len(failed)} of {len(rows)} checks pass; report in {out}")
     for row in failed:
         print(f"FAILED: {row['section']}: {row['quantity']}: measured {row['measured']}, expected {row['expected']}")

@@ -1,0 +1,61 @@
+"""Richardson estimates of the discretisation studies, checked on closed-form sequences."""
+
+import math
+
+import pytest
+
+from rfasim.config import build_scenario
+from rfasim.physics.electrothermal import protocol_steps
+from rfasim.verification.discretisation import richardson, with_time_steps
+
+
+def test_richardson_recovers_order_and_error_of_a_quadratic_sequence():
+    # q(h) = 2 + 3h² at h = 1, 1/2, 1/4: order 2, error at h = 1/2 is 3/4
+    estimate = richardson(5.0, 2.75, 2.1875, ratio=2.0)
+    assert estimate.order == pytest.approx(2.0, rel=1e-12)
+    assert estimate.middle_error == pytest.approx(0.75, rel=1e-12)
+    assert estimate.extrapolated == pytest.approx(2.0, rel=1e-12)
+    assert estimate.middle_relative_error == pytest.approx(0.75 / 2.0, rel=1e-12)
+
+
+def test_richardson_first_order_with_ratio_three():
+    # q(h) = 1 − h at h = 9, 3, 1: order 1, error at h = 3 is 3
+    estimate = richardson(-8.0, -2.0, 0.0, ratio=3.0)
+    assert estimate.order == pytest.approx(1.0, rel=1e-12)
+    assert estimate.extrapolated == pytest.approx(1.0, rel=1e-12)
+    assert estimate.middle_error == pytest.approx(3.0, rel=1e-12)
+
+
+@pytest.mark.parametrize("levels", [(1.0, 1.2, 1.1), (1.0, 1.1, 1.3), (1.0, 1.1, 1.1)])
+def test_richardson_without_convergence_has_no_order_and_falls_back_to_the_finest_level(levels):
+    # oscillating, diverging, stalled
+    estimate = richardson(*levels, ratio=2.0)
+    assert math.isnan(estimate.order)
+    assert estimate.extrapolated == levels[2]
+    assert estimate.middle_error == pytest.approx(abs(levels[1] - levels[2]), rel=1e-12)
+
+
+def test_time_step_scaling_keeps_the_protocol_durations_and_halves_the_steps():
+    scenario = build_scenario()
+    finer = with_time_steps(scenario, 0.5)
+    assert finer.protocol.time_step_rf_s == scenario.protocol.time_step_rf_s / 2
+    assert finer.protocol.time_step_relaxation_s == scenario.protocol.time_step_relaxation_s / 2
+    assert len(protocol_steps(finer)) == 2 * len(protocol_steps(scenario))
+    assert protocol_steps(finer)[-1].t_end == pytest.approx(protocol_steps(scenario)[-1].t_end)
+    assert finer.model_dump(exclude={"protocol"}) == scenario.model_dump(exclude={"protocol"})
+
+
+def test_time_step_levels_reuse_the_configuration_without_changing_the_result():
+    """The factor-1 level (stages before the transient shared with the other level) equals a
+    plain run of the same scenario (to the Krylov tolerance: threads sum in any order)."""
+    from rfasim.pipeline import run_scenario
+    from rfasim.verification.discretisation import time_step_levels
+    from tests.conftest import scenario
+
+    s = scenario(protocol={"rf_duration_s": 8.0, "relaxation_s": 2.0, "time_step_rf_s": 1.0, "time_step_relaxation_s": 1.0})
+    coarse, default = time_step_levels(s, (2.0, 1.0))
+    assert (coarse.time_step_rf_s, default.time_step_rf_s) == (2.0, 1.0)
+    plain = run_scenario(s).lesion.damage.to_mm()
+    assert (default.depth_mm, default.width_mm, default.volume_mm3) == pytest.approx(
+        (plain["depth_mm"], plain["width_mm"], plain["volume_mm3"]), rel=1e-6)
+    assert coarse.volume_mm3 != default.volume_mm3
