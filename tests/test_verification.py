@@ -81,3 +81,13 @@ def test_rerunning_one_item_replaces_its_rows_and_keeps_the_others(tmp_path, mon
     assert [(row["item"], row["measured"]) for row in report["checks"]] == [("first", 1.05), ("second", 2.0)]
     assert list(report["wall_time_s"]) == ["first", "second"]
     assert "## `second`" in (out / "validation.md").read_text()
+
+
+def test_merged_report_takes_the_new_rows_and_timings_and_drops_unknown_items():
+    from rfasim.verification.report import merged
+
+    previous = {"checks": [{"item": "a", "v": 1}, {"item": "gone", "v": 0}, {"item": "b", "v": 2}],
+                "wall_time_s": {"a": 10.0, "gone": 1.0, "b": 20.0}}
+    rows, timings = merged(previous, [{"item": "a", "v": 3}], {"a": 30.0}, ["b", "a"])
+    assert rows == [{"item": "b", "v": 2}, {"item": "a", "v": 3}]
+    assert timings == {"b": 20.0, "a": 30.0}

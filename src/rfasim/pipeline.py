@@ -189,8 +189,9 @@ def run_scenario(
     With ``checkpoint_folder`` the electro-thermal loop saves its state there every
     ``protocol.checkpoint_interval_s``; with ``resume`` it continues from the saved state
     (the stages before it are recomputed: they are deterministic). ``on_stage`` is told the
-    name of each stage as it starts; ``threads`` None keeps the current TaskManager thread count. A given ``configuration`` (from :func:`configure` of a
-    scenario that differs at most in its protocol) replaces the stages before the electro-thermal one."""
+    name of each stage as it starts; ``threads`` None keeps the current TaskManager thread
+    count. A given ``configuration`` (from :func:`configure` of a scenario that differs at most in
+    its protocol) replaces the stages before the electro-thermal one."""
     start = time.perf_counter()
     log = StageLog(on_start=on_stage)
     if threads is not None:

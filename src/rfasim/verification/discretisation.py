@@ -31,7 +31,7 @@ class Level:
     depth_mm: float
     width_mm: float
     volume_mm3: float
-    electrothermal_s: float  # wall time of the level: setup, electro-thermal stage and lesion [s]
+    wall_time_s: float  # the level's setup, electro-thermal stage and lesion [s]
 
 
 def with_time_steps(scenario: Scenario, factor: float) -> Scenario:

@@ -59,16 +59,14 @@ Criteria: "≥ e − t" for convergence rates (the observed order may exceed the
 
 def merged(previous: dict | None, rows: list[dict], timings: dict[str, float], order: list[str]) -> tuple[list[dict], dict[str, float]]:
     """The rows and timings of a report ``previous`` (validation.json's content, or None) with
-    the items rerun now (``rows``, ``timings``) replacing theirs; items in ``order``, the
-    verification items' order; items no longer known are dropped."""
+    the items rerun now (``rows``, ``timings``) replacing theirs, in the verification items'
+    ``order``; items no longer known are dropped."""
     if previous is None:
         return rows, timings
-    kept = [row for row in previous["checks"] if row["item"] not in timings]
-    all_rows = sorted(kept + rows, key=lambda row: order.index(row["item"]) if row["item"] in order else len(order))
-    all_rows = [row for row in all_rows if row["item"] in order]
-    all_timings = {name: (timings | previous["wall_time_s"])[name] for name in order
-                   if name in timings or name in previous["wall_time_s"]}
-    return all_rows, all_timings
+    kept = [row for row in previous["checks"] if row["item"] in order and row["item"] not in timings]
+    all_timings = previous["wall_time_s"] | timings
+    return (sorted(kept + rows, key=lambda row: order.index(row["item"])),
+            {name: all_timings[name] for name in order if name in all_timings})
 
 
 def markdown(rows: list[dict], timings: dict[str, float], descriptions: dict[str, str]) -> str:
