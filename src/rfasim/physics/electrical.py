@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import ngsolve as ng
 import numpy as np
 
-from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus
+from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus, free_mask
 
 
 @dataclass
@@ -59,7 +59,8 @@ class PotentialSolver:
         self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True)
         # exact for the polynomial part of σ|∇Φ|² on curved elements up to the usual mapping error
         self._quadrature_order = 2 * order + 2
-        self._driven_dofs = np.flatnonzero(np.array(self.space.GetDofs(self.driven), dtype=bool))
+        self._driven_dofs = np.flatnonzero(free_mask(self.space.GetDofs(self.driven)))
+        self._ground_dofs = np.flatnonzero(free_mask(self.space.GetDofs(self.ground)))
 
     def _forms(self, sigma: ng.CoefficientFunction) -> ng.BilinearForm:
         u, v = self.space.TnT()
@@ -118,13 +119,11 @@ class PotentialSolver:
             target_power=power,
         )
 
-
     def ground_current(self, sigma: ng.CoefficientFunction, potential: ng.GridFunction) -> float:
         """Current [A] into the ground boundary: minus the discrete reaction −Σ_{i ∈ ground} (AΦ)_i."""
         flux = potential.vec.CreateVector()
         flux.data = self._forms(sigma).mat * potential.vec
-        ground = np.flatnonzero(np.array(self.space.GetDofs(self.ground), dtype=bool))
-        return -float(np.sum(flux.FV().NumPy()[ground]))
+        return -float(np.sum(flux.FV().NumPy()[self._ground_dofs]))
 
 
 def joule_heating(sigma: ng.CoefficientFunction, potential: ng.GridFunction) -> ng.CoefficientFunction:
