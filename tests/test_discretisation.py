@@ -40,7 +40,10 @@ def test_time_step_scaling_keeps_the_protocol_durations_and_halves_the_steps():
     finer = with_time_steps(scenario, 0.5)
     assert finer.protocol.time_step_rf_s == scenario.protocol.time_step_rf_s / 2
     assert finer.protocol.time_step_relaxation_s == scenario.protocol.time_step_relaxation_s / 2
-    assert len(protocol_steps(finer)) == 2 * len(protocol_steps(scenario))
+    assert finer.protocol.time_step_relaxation_max_s == scenario.protocol.time_step_relaxation_max_s / 2
+    assert finer.protocol.relaxation_step_growth == pytest.approx(scenario.protocol.relaxation_step_growth**0.5)
+    # the graded tail's last remainder may join its neighbour, so halving is ±2 steps from doubling
+    assert abs(len(protocol_steps(finer)) - 2 * len(protocol_steps(scenario))) <= 2
     assert protocol_steps(finer)[-1].t_end == pytest.approx(protocol_steps(scenario)[-1].t_end)
     assert finer.model_dump(exclude={"protocol"}) == scenario.model_dump(exclude={"protocol"})
 
@@ -54,8 +57,31 @@ def test_time_step_levels_reuse_the_configuration_without_changing_the_result():
 
     s = scenario(protocol={"rf_duration_s": 8.0, "relaxation_s": 2.0, "time_step_rf_s": 1.0, "time_step_relaxation_s": 1.0})
     coarse, default = time_step_levels(s, (2.0, 1.0))
-    assert (coarse.time_step_rf_s, default.time_step_rf_s) == (2.0, 1.0)
+    assert (coarse.factor, default.factor) == (2.0, 1.0) and coarse.elements == default.elements
     plain = run_scenario(s).lesion.damage.to_mm()
     assert (default.depth_mm, default.width_mm, default.volume_mm3) == pytest.approx(
         (plain["depth_mm"], plain["width_mm"], plain["volume_mm3"]), rel=1e-6)
     assert coarse.volume_mm3 != default.volume_mm3
+
+
+def test_protocol_steps_by_hand():
+    """RF 3 s at ≤ 1 s; standby 2 s at ≤ 1.5 s (two equal steps of 1 s, the irrigation switch
+    on a boundary); then 10 s graded from 1.5 s by 2 up to 4 s: 1.5, 3, 4, and 1.5 s left, which
+    is not shorter than half of 4 s? it is (1.5 < 2): it joins the 4 s step (5.5 s)."""
+    s = build_scenario(overrides={
+        "protocol": {"rf_duration_s": 3.0, "relaxation_s": 12.0, "time_step_rf_s": 1.0, "time_step_relaxation_s": 1.5,
+                     "relaxation_step_growth": 2.0, "time_step_relaxation_max_s": 4.0},
+        "flow": {"standby_duration_s": 2.0},
+    })
+    steps = protocol_steps(s)
+    assert [step.dt for step in steps] == pytest.approx([1, 1, 1, 1, 1, 1.5, 3, 5.5])
+    assert [step.power for step in steps] == [30.0] * 3 + [0.0] * 5
+    assert steps[-1].t_end == pytest.approx(15.0)
+    assert steps[4].t_end == pytest.approx(5.0)  # end of the standby irrigation
+
+
+def test_growth_one_gives_equal_relaxation_steps():
+    s = build_scenario(overrides={"protocol": {"relaxation_s": 62.0, "relaxation_step_growth": 1.0}})
+    tail = [step.dt for step in protocol_steps(s) if step.t_end > s.protocol.rf_duration_s + s.flow.standby_duration_s]
+    assert tail == pytest.approx([s.protocol.time_step_relaxation_s] * len(tail))
+    assert sum(tail) == pytest.approx(62.0 - s.flow.standby_duration_s)

@@ -138,20 +138,18 @@ def calibrate(
     resolution: Optional[Resolution] = ResolutionOpt,
     threads: int = typer.Option(min(2, os.cpu_count() or 1), "--threads"),
 ) -> None:
-    """Find the Robin resistance R that gives R_sys = target at body temperature (calibration case)."""
+    """Find the Robin resistance R that gives R_sys = target at body temperature on the mesh of the
+    scenario's placement (the contact-deformed tissue with placement.method = mechanics)."""
     import ngsolve as ng
 
-    from rfasim.geometry.meshing import generate_mesh
-    from rfasim.physics.calibration import calibrate_external_resistance
-    from rfasim.physics.electrothermal import ElectroThermal
+    from rfasim.physics.calibration import calibrate_on_mesh
+    from rfasim.pipeline import StageLog, configure
 
     scenario = resolve(scenario_file, overrides_from_flags(None, None, None, None, resolution))
     ng.SetNumThreads(threads)
     with ng.TaskManager():
-        mesh = generate_mesh(scenario).mesh
-        solver = ElectroThermal(mesh, scenario)
-        sigma = solver.conductivity(solver.heat.new_field(scenario.thermal.body_temperature_c))
-        resistance, achieved = calibrate_external_resistance(mesh, scenario, sigma)
+        mesh = configure(scenario, StageLog(), flow=False).meshed.mesh
+        resistance, achieved = calibrate_on_mesh(mesh, scenario)
     print(f"external_resistance_ohm_m2 = {resistance:.6g}  # R_sys = {achieved:.3f} Ω at {scenario.mesh.resolution} resolution")
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from rfasim.config.schema import Scenario
 from rfasim.geometry.deformed import DeformedDomain, DeformedMeshError, deformed_mesh
-from rfasim.geometry.meshing import RESOLUTIONS, MeshedDomain, generate_mesh
+from rfasim.geometry.meshing import MeshedDomain, generate_mesh, resolution_of
 from rfasim.geometry.tissue import TissueTopology
 from rfasim.lesion import LesionMetrics, measure_lesion
 from rfasim.physics.checkpoint import CheckpointStore, mesh_fingerprint
@@ -83,7 +83,7 @@ def contact_settings(scenario: Scenario) -> ContactSettings:
     c = scenario.contact
     return ContactSettings(
         push_direction=c.push_direction, force_component=c.force_component, block_radius_mm=c.block_radius_mm,
-        contact_h_mm=RESOLUTIONS[scenario.mesh.resolution].contact_h_mm, penalty_factor=c.penalty_factor,
+        contact_h_mm=resolution_of(scenario).contact_h_mm, penalty_factor=c.penalty_factor,
         force_tolerance=c.force_tolerance,
     )
 
@@ -166,8 +166,9 @@ class Configuration:
         return None if self.deformed is None else self.deformed.reference_points
 
 
-def configure(scenario: Scenario, log: StageLog) -> Configuration:
-    """Contact → deformed mesh (or the prescribed placement's mesh) → flow, timed in ``log``."""
+def configure(scenario: Scenario, log: StageLog, flow: bool = True) -> Configuration:
+    """Contact → deformed mesh (or the prescribed placement's mesh) → flow (unless ``flow`` is
+    False), timed in ``log``."""
     contact = deformed = None
     if scenario.placement.method == "mechanics":
         _, contact = log.timed("contact", lambda: solve_contact(scenario, contact_settings(scenario)))
@@ -175,8 +176,10 @@ def configure(scenario: Scenario, log: StageLog) -> Configuration:
         meshed = deformed.meshed
     else:
         meshed = log.timed("geometry+mesh", lambda: generate_mesh(scenario))
-    flow = log.timed("flow", lambda: solve_flow_phases(scenario, meshed)) if scenario.flow.model == "navier_stokes" else {}
-    return Configuration(meshed, contact, deformed, flow)
+    fields = {}
+    if flow and scenario.flow.model == "navier_stokes":
+        fields = log.timed("flow", lambda: solve_flow_phases(scenario, meshed))
+    return Configuration(meshed, contact, deformed, fields)
 
 
 def run_scenario(

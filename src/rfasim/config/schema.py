@@ -55,12 +55,12 @@ class CatheterConfig(Section):
 
     diameter_mm: float = quantity(2.33, "mm", "paper §2.1 (7 Fr)", "catheter and electrode diameter", gt=0)
     electrode_length_mm: float = quantity(
-        3.5, "mm", "lit (ThermoCool/TactiCath class, model.md §1)", "electrode length including the hemispherical tip", gt=0
+        3.5, "mm", "lit (ThermoCool/TactiCath class, model.md §1; range studied in docs/calibration.md)", "electrode length including the hemispherical tip", gt=0
     )
     channel_diameter_mm: float = quantity(0.8, "mm", "choose", "diameter of the central irrigation channel", gt=0)
     channel_bottom_mm: float = quantity(1.2, "mm", "choose", "height of the channel's closed end above the tip", gt=0)
     pore_count: int = option(6, "number of irrigation pores", source="paper §2.1")
-    pore_diameter_mm: float = quantity(0.4, "mm", "choose", "diameter of each irrigation pore", gt=0)
+    pore_diameter_mm: float = quantity(0.4, "mm", "choose (mid-range of 0.3–0.5 mm, docs/calibration.md)", "diameter of each irrigation pore", gt=0)
     pore_height_mm: float = quantity(1.5, "mm", "choose", "height of the pore axes above the tip", gt=0)
     thermistor_diameter_mm: float = quantity(0.5, "mm", "choose", "diameter of the spherical thermistor bead", gt=0)
     thermistor_height_mm: float = quantity(0.6, "mm", "choose", "height of the thermistor centre above the tip", gt=0)
@@ -170,7 +170,7 @@ class ElectricalConfig(Section):
     """Quasi-static potential with a Robin condition −σ∇Φ·n = Φ/R on Γout (paper §2.3)."""
 
     external_resistance_ohm_m2: float = quantity(
-        1.34963, "Ohm*m^2", "calibrated (rfasim calibrate --resolution medium: R_sys = 121 Ω at 30 W, 10 g, 0°)",
+        1.37629, "Ohm*m^2", "calibrated (rfasim calibrate --resolution medium, on the contact-deformed mesh: R_sys = 121 Ω at 30 W, 10 g, 0°)",
         "R of the Robin condition: resistance per unit area of everything outside the domain", gt=0,
     )
     target_system_resistance_ohm: float = quantity(
@@ -196,7 +196,7 @@ class FlowConfig(Section):
         "navier_stokes", "navier_stokes: blood flow and irrigation advect heat (flow stage); still: no flow (comparisons)"
     )
     blood_velocity_m_s: float = quantity(0.5, "m/s", "paper §2.6", "inflow velocity along +x", ge=0)
-    dynamic_viscosity: float = quantity(2.1e-3, "Pa*s", "lit (Berjano-group models, model.md §3)", "blood viscosity μ", gt=0)
+    dynamic_viscosity: float = quantity(2.1e-3, "Pa*s", "lit (Berjano-group models, model.md §3; 2.1–3.5 mPa·s studied, docs/calibration.md)", "blood viscosity μ", gt=0)
     density: float = quantity(1020.0, "kg/m^3", "paper Table 1", "fluid density", gt=0)
     irrigation_rf_ml_min: float = quantity(17.0, "mL/min", "paper §2.6", "saline flow while RF is on", ge=0)
     irrigation_standby_ml_min: float = quantity(2.0, "mL/min", "paper §2.6", "saline flow early in relaxation", ge=0)
@@ -223,9 +223,9 @@ class MechanicsConfig(Section):
     """Orthotropic hyperelastic tissue Ψ = C(e^Q − 1) + κ(ln J)² (used by the contact-mechanics stage)."""
 
     stiffness_kpa: float = quantity(10.3, "kPa", "paper §2.4 (identified on ref. [1])", "C", gt=0)
-    bulk_modulus_kpa: float = quantity(500.0, "kPa", "choose (κ ≫ C, model.md §4)", "κ", gt=0)
+    bulk_modulus_kpa: float = quantity(500.0, "kPa", "choose (κ ≫ C, model.md §4; lesion within ~1 % from 500 kPa up, docs/calibration.md)", "κ", gt=0)
     coefficient_set: Literal["usyk2000", "usyk2002", "costa2001"] = option(
-        "usyk2002", "b-coefficients of Q (model.md §4)", source="lit"
+        "usyk2002", "b-coefficients of Q (model.md §4)", source="lit (fenicsx-pulse defaults; the three sets compared in docs/calibration.md)"
     )
 
 
@@ -248,12 +248,23 @@ class ProtocolConfig(Section):
 
     power_w: float = quantity(30.0, "W", "paper §2.6", "RF power", gt=0)
     rf_duration_s: float = quantity(30.0, "s", "paper §2.6", "duration of RF delivery", gt=0)
-    relaxation_s: float = quantity(60.0, "s", "choose (paper: 'long'; see docs/model.md)", "thermal relaxation after RF off", ge=0)
+    relaxation_s: float = quantity(
+        900.0, "s", "choose (paper: 'long'; the lesion stops growing: within 2 % of the 1800 s one, docs/validation.md sensitivity)",
+        "thermal relaxation after RF off", ge=0,
+    )
     time_step_rf_s: float = quantity(
         1.0, "s", "choose (docs/validation.md, time_step_convergence: D, W, V within 2 % of Δt → 0)", "time step while RF is on", gt=0
     )
     time_step_relaxation_s: float = quantity(
-        4.0, "s", "choose (scaled with time_step_rf_s in the same study)", "time step during relaxation", gt=0
+        4.0, "s", "choose (scaled with time_step_rf_s in the same study)",
+        "time step during the standby irrigation, and the first step after it", gt=0
+    )
+    relaxation_step_growth: float = quantity(
+        1.2, "1", "choose (scaled steps in the same study)",
+        "factor by which each relaxation step after the standby irrigation exceeds the one before", ge=1, le=2
+    )
+    time_step_relaxation_max_s: float = quantity(
+        20.0, "s", "choose (scaled with time_step_rf_s in the same study)", "longest relaxation step", gt=0
     )
     checkpoint_interval_s: float = quantity(
         10.0, "s", "choose", "simulated time between restart checkpoints (0: none)", ge=0
@@ -287,7 +298,7 @@ class CellDeathConfig(Section):
     """Cell-death model and its integration."""
 
     model: Literal["arrhenius_variable", "oneill"] = option(
-        "arrhenius_variable", "parameter family (default: the cardiac-labelled one; docs/model.md)"
+        "arrhenius_variable", "parameter family (default: the cardiac-labelled one; docs/model.md, docs/calibration.md)"
     )
     arrhenius: ArrheniusParameters = Field(default_factory=ArrheniusParameters)
     oneill: ONeillParameters = Field(default_factory=ONeillParameters)
@@ -300,7 +311,7 @@ class LesionConfig(Section):
     criterion: Literal["dead", "not_alive"] = option(
         "dead", "lesion where the dead fraction D (or 1 − A for not_alive) reaches the threshold"
     )
-    threshold: float = quantity(0.5, "1", "choose (model.md §5)", "threshold on the chosen state", gt=0, lt=1)
+    threshold: float = quantity(0.5, "1", "choose (model.md §5; 0.3–0.7 studied, docs/calibration.md)", "threshold on the chosen state", gt=0, lt=1)
     isotherm_c: float = quantity(50.0, "degC", "lit (classic 50 °C isotherm)", "isotherm lesion for comparison")
 
 
@@ -309,6 +320,11 @@ class MeshConfig(Section):
 
     resolution: Literal["coarse", "medium", "fine"] = option(
         "medium", "mesh preset (default chosen in docs/resolution.md: ~1.2 min per run; D, W within 1 %, V within 2.5 % of fine)"
+    )
+    size_factor: float = quantity(
+        1.0, "1", "choose (1: the preset itself)",
+        "factor on every mesh size of the preset (electrode, lesion zone, far field, contact patch), for convergence studies",
+        gt=0.2, le=4.0,
     )
     element_order: int = option(1, "polynomial order of the potential and temperature elements")
     geometry_order: int = option(2, "order of the curved-element geometry approximation")

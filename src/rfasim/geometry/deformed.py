@@ -50,7 +50,7 @@ from scipy.interpolate import LinearNDInterpolator
 
 from rfasim.config.schema import Scenario
 from rfasim.geometry import names
-from rfasim.geometry.meshing import RESOLUTIONS, MeshedDomain, generate_mesh, vertex_positions
+from rfasim.geometry.meshing import MeshedDomain, generate_mesh, resolution_of, vertex_positions
 from rfasim.geometry.tissue import boundary_vertices, region_vertices
 from rfasim.physics.contact import ContactResult, capsule_signed_distance
 from rfasim.physics.fem import free_mask
@@ -307,7 +307,7 @@ def deformed_mesh(scenario: Scenario, contact: ContactResult) -> DeformedDomain:
     Call inside ``ng.TaskManager()``."""
     radius = scenario.catheter.si("diameter_mm") / 2
     depth = contact.indentation
-    spacing = SURFACE_SAMPLE_FRACTION * RESOLUTIONS[scenario.mesh.resolution].contact_h_mm * 1e-3
+    spacing = SURFACE_SAMPLE_FRACTION * resolution_of(scenario).contact_h_mm * 1e-3
     samples = deformed_surface_samples(contact, spacing)
     cut = cut_depth(contact, radius)
     surface_z = -(depth - cut)

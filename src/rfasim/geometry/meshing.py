@@ -6,7 +6,7 @@ where an outer face lies), so no name depends on how OpenCascade splits or merge
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import ngsolve as ng
 import numpy as np
@@ -35,6 +35,14 @@ RESOLUTIONS: dict[str, Resolution] = {
     "medium": Resolution(electrode_h_mm=0.3, zone_h_mm=0.6, zone_radius_mm=8.0, max_h_mm=8.0, grading=0.3, contact_h_mm=0.25),
     "fine": Resolution(electrode_h_mm=0.2, zone_h_mm=0.4, zone_radius_mm=9.0, max_h_mm=6.0, grading=0.3, contact_h_mm=0.15),
 }
+
+
+def resolution_of(scenario: Scenario) -> Resolution:
+    """The scenario's preset with its mesh sizes scaled by ``mesh.size_factor`` (the lesion
+    zone's radius and the grading stay)."""
+    preset, factor = RESOLUTIONS[scenario.mesh.resolution], scenario.mesh.size_factor
+    return replace(preset, electrode_h_mm=preset.electrode_h_mm * factor, zone_h_mm=preset.zone_h_mm * factor,
+                   max_h_mm=preset.max_h_mm * factor, contact_h_mm=preset.contact_h_mm * factor)
 
 
 def _meshing_parameters(resolution: Resolution, tip: tuple[float, float, float]) -> MeshingParameters:
@@ -98,7 +106,7 @@ def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
     """Mesh of the whole domain for the scenario's placement and resolution, curved to
     ``mesh.geometry_order``, with named subdomains and boundaries (blood–tissue plane at
     ``surface_z`` [m], see domain.layers)."""
-    resolution = RESOLUTIONS[scenario.mesh.resolution]
+    resolution = resolution_of(scenario)
     shape, catheter, indentation = assemble(scenario, surface_z)
     mm = 1e-3
     for solid in shape.solids:

@@ -43,3 +43,12 @@ def calibrate_external_resistance(
     log_r = brentq(mismatch, low, high, rtol=rtol)
     resistance = math.exp(log_r)
     return resistance, system_resistance(mesh, scenario, sigma, resistance)
+
+
+def calibrate_on_mesh(mesh: ng.Mesh, scenario: Scenario) -> tuple[float, float]:
+    """(R [Ω·m²], R_sys [Ω]) of :func:`calibrate_external_resistance` at body temperature on ``mesh``."""
+    from rfasim.physics.electrothermal import ElectroThermal
+
+    problem = ElectroThermal(mesh, scenario)
+    sigma = problem.conductivity(problem.heat.new_field(scenario.thermal.body_temperature_c))
+    return calibrate_external_resistance(mesh, scenario, sigma)

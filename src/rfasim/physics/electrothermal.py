@@ -51,21 +51,38 @@ class Step:
     power: float
 
 
+def _equal_steps(start: float, duration: float, max_dt: float, power: float) -> list[Step]:
+    count = max(1, math.ceil(duration / max_dt - 1e-9))
+    return [Step(t_end=start + duration * (i + 1) / count, dt=duration / count, power=power) for i in range(count)]
+
+
+def _graded_steps(start: float, duration: float, first_dt: float, growth: float, max_dt: float) -> list[Step]:
+    """Steps dt_k = min(first_dt·growthᵏ, max_dt) covering ``duration``; a last remainder shorter
+    than half a step joins the step before it."""
+    ends, t, dt = [], 0.0, first_dt
+    while duration - t > 1e-9 * duration:
+        t = min(t + dt, duration)
+        ends.append(t)
+        dt = min(dt * growth, max_dt)
+    if len(ends) > 1 and ends[-1] - ends[-2] < 0.5 * (ends[-2] - (ends[-3] if len(ends) > 2 else 0.0)):
+        del ends[-2]
+    return [Step(t_end=start + end, dt=end - previous, power=0.0) for previous, end in zip([0.0, *ends[:-1]], ends)]
+
+
 def protocol_steps(scenario: Scenario) -> list[Step]:
-    """RF phase then relaxation, each cut into equal steps no longer than its configured step."""
+    """The RF phase in equal steps no longer than ``time_step_rf_s``; the relaxation's standby
+    irrigation in equal steps no longer than ``time_step_relaxation_s`` (so an irrigation change
+    falls on a step boundary); the rest of the relaxation, where the tissue cools ever more
+    slowly, in steps growing by ``relaxation_step_growth`` from ``time_step_relaxation_s`` up to
+    ``time_step_relaxation_max_s``."""
     p = scenario.protocol
-    steps: list[Step] = []
-    t = 0.0
-    for duration, max_dt, power in (
-        (p.rf_duration_s, p.time_step_rf_s, p.power_w),
-        (p.relaxation_s, p.time_step_relaxation_s, 0.0),
-    ):
-        if duration <= 0:
-            continue
-        count = max(1, math.ceil(duration / max_dt - 1e-9))
-        for _ in range(count):
-            t += duration / count
-            steps.append(Step(t_end=t, dt=duration / count, power=power))
+    steps = _equal_steps(0.0, p.rf_duration_s, p.time_step_rf_s, p.power_w)
+    standby = min(scenario.flow.standby_duration_s, p.relaxation_s)
+    if standby > 0:
+        steps += _equal_steps(p.rf_duration_s, standby, p.time_step_relaxation_s, 0.0)
+    if p.relaxation_s - standby > 0:
+        steps += _graded_steps(p.rf_duration_s + standby, p.relaxation_s - standby, p.time_step_relaxation_s,
+                               p.relaxation_step_growth, p.time_step_relaxation_max_s)
     return steps
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Callable
 
 import ngsolve as ng
@@ -246,39 +247,155 @@ def navier_stokes_benchmark() -> list[Check]:
 DISCRETISATION_CASES = ((10.0, 0.0), (20.0, 60.0))
 #: time-step levels, as factors on the default protocol steps (refinement ratio 2)
 TIME_STEP_FACTORS = (2.0, 1.0, 0.5)
+#: mesh levels, as factors on every mesh size of the default preset (refinement ratio 1.25;
+#: the finest has ~2× the default's elements, as much as one run may take on a laptop)
+MESH_FACTORS = (1.25, 1.0, 0.8)
 #: the most a converged discretisation may still change D, W or V (issue 6 acceptance)
 DISCRETISATION_TOLERANCE = 0.02
 
 
-def time_step_convergence() -> list[Check]:
-    """Time-step convergence of the lesion: D, W, V of 10 g / 0° (the calibration case) and of
-    20 g / 60° at the default resolution, with both protocol steps (RF, relaxation) scaled by 2,
-    1 and ½; the contact, mesh and flow are computed once per case. Richardson extrapolation of
-    the three levels (observed order p, Roache 1998) gives the Δt → 0 value that the default
-    step's value is compared with: it must lie within 2 % of it. Each row's quantity lists the
-    three levels (coarse to fine)."""
+def _convergence_checks(levels_of, factors: tuple[float, ...], study: str, describe: Callable, default: str,
+                        source: str) -> list[Check]:
+    """Per case of DISCRETISATION_CASES: D, W, V at the middle (``default``) level against the
+    Richardson extrapolation of the three ``levels_of(scenario, factors)``; the section is
+    ``study``, the case and ``describe(scenario, levels)``."""
     from rfasim.config import build_scenario
-    from rfasim.verification.discretisation import LESION_QUANTITIES, richardson, time_step_levels
+    from rfasim.verification.discretisation import LESION_QUANTITIES, richardson
 
     checks = []
+    ratio = factors[0] / factors[1]
     for force, angle in DISCRETISATION_CASES:
         scenario = build_scenario(overrides={"placement": {"contact_force_g": force, "angle_deg": angle}})
-        levels = time_step_levels(scenario, TIME_STEP_FACTORS)
-        p = scenario.protocol
-        section = (f"Time-step convergence, {force:g} g / {angle:g}°, {scenario.mesh.resolution}; default Δt "
-                   f"{p.time_step_rf_s:g} s (RF) / {p.time_step_relaxation_s:g} s (relaxation)")
+        levels = levels_of(scenario, factors)
+        section = f"{study}, {force:g} g / {angle:g}°, {describe(scenario, levels)}"
         for quantity in LESION_QUANTITIES:
             values = [getattr(level, quantity) for level in levels]
-            estimate = richardson(*values, ratio=2.0)
+            estimate = richardson(*values, ratio=ratio)
             name, unit = quantity.rsplit("_", 1)
             listed = " / ".join(f"{value:.4g}" for value in values)
             checks.append(Check(
-                section, f"{name} at the default Δt (levels {listed}; order {estimate.order:.2f})",
+                section, f"{name} at the {default} (levels {listed}; order {estimate.order:.2f})",
                 values[1], estimate.extrapolated, DISCRETISATION_TOLERANCE, "within relative", unit.replace("mm3", "mm³"),
-                "Richardson extrapolation Δt → 0",
+                source,
             ))
     return checks
 
+
+def time_step_convergence() -> list[Check]:
+    """Time-step convergence of the lesion: D, W, V of 10 g / 0° (the calibration case) and of
+    20 g / 60° at the default resolution, with every protocol step scaled by 2, 1 and ½ (RF,
+    standby relaxation, the graded relaxation's first and longest step, its growth raised to the
+    same power); the contact, mesh and flow are computed once per case. Richardson extrapolation of
+    the three levels (observed order p, Roache 1998) gives the Δt → 0 value that the default
+    step's value is compared with: it must lie within 2 % of it. Each row's quantity lists the
+    three levels (coarse to fine)."""
+    from rfasim.verification.discretisation import time_step_levels
+
+    def describe(scenario, levels) -> str:
+        p = scenario.protocol
+        return (f"{scenario.mesh.resolution}; default Δt {p.time_step_rf_s:g} s (RF) / "
+                f"{p.time_step_relaxation_s:g} s (relaxation)")
+
+    return _convergence_checks(time_step_levels, TIME_STEP_FACTORS, "Time-step convergence", describe, "default Δt",
+                               "Richardson extrapolation Δt → 0")
+
+
+def mesh_convergence() -> list[Check]:
+    """Mesh convergence of the lesion: D, W, V of 10 g / 0° and 20 g / 60° with every mesh size
+    of the default preset (contact patch, electrode, lesion zone, far field) scaled by 1.25, 1
+    and 0.8, the whole pipeline rerun per level and R recalibrated on each mesh (R_sys = 121 Ω
+    at 37 °C). Richardson extrapolation (ratio 1.25) gives the h → 0 value that the default
+    mesh's value must lie within 2 % of. The section lists the levels' element counts."""
+    from rfasim.verification.discretisation import mesh_levels
+
+    def describe(scenario, levels) -> str:
+        counts = " / ".join(f"{level.elements}" for level in levels)
+        return f"{scenario.mesh.resolution} × {' / '.join(f'{f:g}' for f in MESH_FACTORS)} ({counts} elements)"
+
+    return _convergence_checks(mesh_levels, MESH_FACTORS, "Mesh convergence", describe, "default mesh",
+                               "Richardson extrapolation h → 0")
+
+
+#: how close the calibration case must come to the published lesion (issue 6 acceptance)
+CALIBRATION_TOLERANCE = 0.03
+#: how close R_sys at the start of ablation must come to its target with the default R
+IMPEDANCE_TOLERANCE = 0.005
+
+
+def calibration_case() -> list[Check]:
+    """The calibration case, 10 g / 0°, run with the defaults (R calibrated, the unpublished
+    choices at the values of docs/calibration.md) at the default resolution: the system resistance at the start of ablation
+    against the paper's R_sys = 121 Ω (what R is calibrated on), and D, W, V against the one
+    published Table 2 entry, within 3 %."""
+    from rfasim.config import build_scenario
+    from rfasim.pipeline import run_scenario
+    from rfasim.study import PUBLISHED
+
+    scenario = build_scenario(overrides={"placement": {"contact_force_g": 10.0, "angle_deg": 0.0}})
+    run = run_scenario(scenario, threads=None)
+    section = f"Calibration case 10 g / 0°, {scenario.mesh.resolution}"
+    damage = run.lesion.damage.to_mm()
+    checks = [Check(section, "R_sys at t = 0", run.electrothermal.initial_impedance,
+                    scenario.electrical.target_system_resistance_ohm, IMPEDANCE_TOLERANCE, "within relative", "Ω",
+                    "paper §2.4 (R tuned on it)")]
+    for quantity, value in PUBLISHED[(10.0, 0.0)].items():
+        name, unit = quantity.rsplit("_", 1)
+        checks.append(Check(section, name, damage[quantity], value, CALIBRATION_TOLERANCE, "within relative",
+                            unit.replace("mm3", "mm³"), "paper Table 2 (the published case)"))
+    return checks
+
+
+#: the resolution of the sensitivity study: one-at-a-time variants need ~20 full runs
+SENSITIVITY_RESOLUTION = "coarse"
+#: the most the lesion may move over κ's plausible range ("show the lesion is insensitive", model.md §4)
+BULK_MODULUS_TOLERANCE = 0.02
+#: the most the lesion may still grow when the relaxation is doubled ("long enough that the
+#: lesion stops growing", model.md §6)
+RELAXATION_TOLERANCE = 0.02
+
+
+def sensitivity_study(out: Path) -> list[Check]:
+    """One-at-a-time sensitivity of the calibration case (10 g / 0°) to the choices the paper
+    does not publish, each moved over its plausible range with every other value at its default,
+    on the coarse mesh (relative changes; ~20 full runs), R recalibrated on every variant that
+    changes the mesh: the tornado chart figures/sensitivity_tornado.png and the table
+    sensitivity.md (both written beside this report). Checked here: over κ = 100 kPa–1 MPa the
+    lesion moves by at most 2 % (model.md §4 asks to show that it is insensitive to κ), and
+    doubling the default relaxation moves it by at most 2 % (model.md §6: long enough that the
+    lesion stops growing)."""
+    from rfasim.config import build_scenario
+    from rfasim.verification import sensitivity
+    from rfasim.verification.discretisation import LESION_QUANTITIES
+
+    scenario = build_scenario(overrides={"mesh": {"resolution": SENSITIVITY_RESOLUTION}})
+    base, variants = sensitivity.sensitivity(scenario, on_variant=lambda name: print(f"  sensitivity: {name}", flush=True))
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    sensitivity.tornado_chart(out / "figures" / "sensitivity_tornado.png", scenario, base, variants)
+    sensitivity.write_table(out / "sensitivity.md", scenario, base, variants)
+    section = f"Sensitivity of the lesion, 10 g / 0°, {SENSITIVITY_RESOLUTION} (sensitivity.md)"
+    spans = sensitivity.spans(base, variants)
+    bulk = next(c.label for c in sensitivity.CHOICES if c.field == "bulk_modulus_kpa")
+    longest = next(c for c in sensitivity.CHOICES if c.field == "relaxation_s").alternatives[-1]
+    relaxed = next(v for v in variants if v.value == longest and v.label.startswith("relaxation")).relative_change(base)
+    checks = [Check(section, f"largest |relative change| of {q.split('_')[0]} over κ = 100–1000 kPa", spans[bulk][q], 0.0,
+                    BULK_MODULUS_TOLERANCE, "within", "", "model.md §4: the lesion must not depend on κ")
+              for q in LESION_QUANTITIES]
+    checks += [Check(section, f"relative change of {q.split('_')[0]}, relaxation {scenario.protocol.relaxation_s:g} s → "
+                     f"{longest:g} s", relaxed[q], 0.0, RELAXATION_TOLERANCE, "within", "",
+                     "model.md §6: the relaxation is long enough that the lesion stops growing")
+               for q in LESION_QUANTITIES]
+    return checks
+
+
+#: items of the committed report that are known to fail: an open result, not a regression, with
+#: where it is discussed (the report's test requires them to fail, so an entry goes once it passes)
+OPEN_FAILURES: dict[str, str] = {
+    "calibration_case": "the published lesion is out of reach at the current defaults (docs/calibration.md)",
+    "sensitivity": "κ = 100 kPa moves the lesion by more than 2 % (docs/calibration.md)",
+}
+
+#: the items that write figures or tables beside the report: they are given its folder
+WRITES_FILES = {"sensitivity"}
 
 #: every verification item, by the name ``rfasim validate --only`` takes
 CHECKS: dict[str, Callable[[], list[Check]]] = {
@@ -290,4 +407,6 @@ CHECKS: dict[str, Callable[[], list[Check]]] = {
     "hertz_contact": hertz_contact,
     "navier_stokes_benchmark": navier_stokes_benchmark,
     "time_step_convergence": time_step_convergence,
+    "calibration_case": calibration_case,
+    "sensitivity": sensitivity_study,
 }

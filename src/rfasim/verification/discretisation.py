@@ -1,9 +1,12 @@
-"""Discretisation studies of the lesion: D, W, V of one case at several time steps.
+"""Discretisation studies of the lesion: D, W, V of one case at several time steps or mesh sizes.
 
-The stages before the electro-thermal one (contact, deformed mesh, flow) do not depend on the
-protocol's time steps, so they run once (:func:`rfasim.pipeline.configure`) and each level only
-reruns the electro-thermal transient and the lesion measurement. Levels scale both protocol
-steps (RF and relaxation) by the same factor. With three levels refined by a constant ratio r,
+Time steps: the stages before the electro-thermal one (contact, deformed mesh, flow) do not
+depend on the protocol's time steps, so they run once (:func:`rfasim.pipeline.configure`) and
+each level only reruns the electro-thermal transient and the lesion measurement. Levels scale
+both protocol steps (RF and relaxation) by the same factor.
+Mesh: each level runs the whole pipeline with every mesh size of the resolution preset scaled by
+the level's factor (``mesh.size_factor``; contact patch, electrode, lesion zone, far field), and
+R recalibrated on its own mesh, as the paper calibrates it on its model. With three levels refined by a constant ratio r,
 the observed order is p = log(|q₁ − q₂| / |q₂ − q₃|) / log r and the Richardson estimate of the
 error left at the middle level is |q₂ − q₃| · r^p / (r^p − 1) (Roache 1998, §5.4).
 """
@@ -24,22 +27,24 @@ LESION_QUANTITIES = ("depth_mm", "width_mm", "volume_mm3")
 
 @dataclass(frozen=True)
 class Level:
-    """One time-step level's lesion and cost."""
+    """One level's lesion and cost."""
 
-    time_step_rf_s: float
-    time_step_relaxation_s: float
+    factor: float  # on the default time steps or mesh sizes
     depth_mm: float
     width_mm: float
     volume_mm3: float
-    wall_time_s: float  # the level's setup, electro-thermal stage and lesion [s]
+    wall_time_s: float  # the level's stages that were rerun [s]
+    elements: int
 
 
 def with_time_steps(scenario: Scenario, factor: float) -> Scenario:
-    """``scenario`` with both protocol time steps multiplied by ``factor``."""
+    """``scenario`` with every protocol time step (RF, relaxation, its longest) multiplied by
+    ``factor`` and the relaxation steps' growth raised to ``factor``: the step as a function of
+    time, dt(t) with d(ln dt)/dt = ln g / dt, is then scaled by ``factor`` everywhere."""
     p = scenario.protocol
     protocol = p.model_copy(update={
-        "time_step_rf_s": p.time_step_rf_s * factor, "time_step_relaxation_s": p.time_step_relaxation_s * factor,
-    })
+        name: getattr(p, name) * factor for name in ("time_step_rf_s", "time_step_relaxation_s", "time_step_relaxation_max_s")
+    } | {"relaxation_step_growth": p.relaxation_step_growth**factor})
     return scenario.model_copy(update={"protocol": protocol})
 
 
@@ -56,10 +61,33 @@ def time_step_levels(scenario: Scenario, factors: tuple[float, ...], threads: in
         start = time.perf_counter()
         run = run_scenario(variant, threads=threads, configuration=configuration)
         damage = run.lesion.damage.to_mm()
-        levels.append(Level(
-            variant.protocol.time_step_rf_s, variant.protocol.time_step_relaxation_s,
-            *(damage[name] for name in LESION_QUANTITIES), time.perf_counter() - start,
-        ))
+        levels.append(Level(factor, *(damage[name] for name in LESION_QUANTITIES), time.perf_counter() - start, run.mesh.ne))
+    return levels
+
+
+def with_mesh_size(scenario: Scenario, factor: float) -> Scenario:
+    """``scenario`` with every mesh size of its preset multiplied by ``factor``."""
+    return scenario.model_copy(update={"mesh": scenario.mesh.model_copy(update={"size_factor": scenario.mesh.size_factor * factor})})
+
+
+def mesh_levels(scenario: Scenario, factors: tuple[float, ...], threads: int | None = None) -> list[Level]:
+    """The lesion of ``scenario`` on meshes with the sizes scaled by each of ``factors``, each with
+    R recalibrated on it (the whole pipeline per level)."""
+    from rfasim.physics.calibration import calibrate_on_mesh
+
+    if threads is not None:
+        ng.SetNumThreads(threads)
+    levels = []
+    for factor in factors:
+        variant = with_mesh_size(scenario, factor)
+        start = time.perf_counter()
+        with ng.TaskManager():
+            configuration = configure(variant, StageLog())
+            resistance, _ = calibrate_on_mesh(configuration.meshed.mesh, variant)
+        electrical = variant.electrical.model_copy(update={"external_resistance_ohm_m2": resistance})
+        run = run_scenario(variant.model_copy(update={"electrical": electrical}), threads=threads, configuration=configuration)
+        damage = run.lesion.damage.to_mm()
+        levels.append(Level(factor, *(damage[name] for name in LESION_QUANTITIES), time.perf_counter() - start, run.mesh.ne))
     return levels
 
 

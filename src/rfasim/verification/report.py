@@ -19,11 +19,12 @@ from rfasim.cli_support import EXIT_SOLVER_FAILURE, fail
 EXIT_CHECK_FAILED = EXIT_SOLVER_FAILURE
 
 
-def run_checks(names: list[str], on_item: Callable[[str], None] | None = None) -> tuple[list[dict], dict[str, float]]:
-    """Rows of :class:`~rfasim.verification.checks.Check` for the named items, and each item's wall time [s]."""
+def run_checks(names: list[str], out: Path, on_item: Callable[[str], None] | None = None) -> tuple[list[dict], dict[str, float]]:
+    """Rows of :class:`~rfasim.verification.checks.Check` for the named items, and each item's
+    wall time [s]; the items that write files write them into ``out``."""
     import ngsolve as ng
 
-    from rfasim.verification.checks import CHECKS
+    from rfasim.verification.checks import CHECKS, WRITES_FILES
 
     rows, timings = [], {}
     with ng.TaskManager():
@@ -31,7 +32,8 @@ def run_checks(names: list[str], on_item: Callable[[str], None] | None = None) -
             if on_item is not None:
                 on_item(name)
             start = time.perf_counter()
-            rows += [check.row() | {"item": name} for check in CHECKS[name]()]
+            item = CHECKS[name]
+            rows += [check.row() | {"item": name} for check in (item(out) if name in WRITES_FILES else item())]
             timings[name] = time.perf_counter() - start
     return rows, timings
 
@@ -69,9 +71,10 @@ def merged(previous: dict | None, rows: list[dict], timings: dict[str, float], o
             {name: all_timings[name] for name in order if name in all_timings})
 
 
-def markdown(rows: list[dict], timings: dict[str, float], descriptions: dict[str, str]) -> str:
-    """The report: per item its description (the check function's docstring) and one table per
-    section, in the order of the rows."""
+def markdown(rows: list[dict], timings: dict[str, float], descriptions: dict[str, str],
+             open_failures: dict[str, str] | None = None) -> str:
+    """The report: per item its description (the check function's docstring), the reason for a
+    known open failure (``open_failures``), and one table per section, in the order of the rows."""
     criteria = {"at least": "≥ {e} − {t}", "within": "{e} ± {t}", "within relative": "{e} ± {t} rel."}
     lines = [INTRODUCTION]
     item = section = None
@@ -79,6 +82,8 @@ def markdown(rows: list[dict], timings: dict[str, float], descriptions: dict[str
         if row["item"] != item:
             item, section = row["item"], None
             lines += ["", f"## `{item}` ({timings[item]:.0f} s)", "", " ".join(descriptions[item].split())]
+            if item in (open_failures or {}) and not all(r["passed"] for r in rows if r["item"] == item):
+                lines += ["", f"**Known open result:** {open_failures[item]}."]
         if row["section"] != section:
             section = row["section"]
             lines += ["", f"**{section}**", "", "| quantity | measured | expected | unit | source | |", "|---|---|---|---|---|---|"]
@@ -98,7 +103,7 @@ def validate_command(
     """Run the verification items of docs/validation.md (manufactured solutions, Hertz, Navier–Stokes
     benchmark, power / energy / mass balances): measured against expected, written to OUT."""
     from rfasim.report.writer import OutputError, check_writable
-    from rfasim.verification.checks import CHECKS
+    from rfasim.verification.checks import CHECKS, OPEN_FAILURES
 
     names = list(only) if only else list(CHECKS)
     unknown = [name for name in names if name not in CHECKS]
@@ -113,13 +118,13 @@ def validate_command(
     ng.SetNumThreads(threads)
     report = out / "validation.json"
     previous = json.loads(report.read_text()) if only and report.exists() else None
-    rows, timings = run_checks(names, on_item=lambda name: print(f"rfasim validate: {name} …", flush=True))
+    out.mkdir(parents=True, exist_ok=True)
+    rows, timings = run_checks(names, out, on_item=lambda name: print(f"rfasim validate: {name} …", flush=True))
     rows, timings = merged(previous, rows, timings, list(CHECKS))
     failed = [row for row in rows if not row["passed"]]
-    out.mkdir(parents=True, exist_ok=True)
     write_text(report, json.dumps({"checks": rows, "wall_time_s": timings}, indent=2, allow_nan=True))
     descriptions = {name: inspect.getdoc(CHECKS[name]) or "" for name in timings}
-    write_text(out / "validation.md", markdown(rows, timings, descriptions))
+    write_text(out / "validation.md", markdown(rows, timings, descriptions, OPEN_FAILURES))
     print(f"{len(rows) - len(failed)} of {len(rows)} checks pass; report in {out}")
     for row in failed:
         print(f"FAILED: {row['section']}: {row['quantity']}: measured {row['measured']}, expected {row['expected']}")
