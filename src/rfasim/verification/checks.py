@@ -390,6 +390,8 @@ def sensitivity_study(out: Path) -> list[Check]:
 #: items of the committed report that are known to fail: an open result, not a regression, with
 #: where it is discussed (the report's test requires them to fail, so an entry goes once it passes)
 OPEN_FAILURES: dict[str, str] = {
+    "mesh_convergence": "V is not within 2 % at the default mesh (10 g / 0°: 57.2 against 60.1 mm³ at 0.8 h); "
+                        "the converged resolution is finer than medium (docs/calibration.md)",
     "calibration_case": "the published lesion is out of reach at the current defaults (docs/calibration.md)",
     "sensitivity": "κ = 100 kPa moves the lesion by more than 2 % (docs/calibration.md)",
 }
@@ -407,6 +409,7 @@ CHECKS: dict[str, Callable[[], list[Check]]] = {
     "hertz_contact": hertz_contact,
     "navier_stokes_benchmark": navier_stokes_benchmark,
     "time_step_convergence": time_step_convergence,
+    "mesh_convergence": mesh_convergence,
     "calibration_case": calibration_case,
     "sensitivity": sensitivity_study,
 }
