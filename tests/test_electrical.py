@@ -68,3 +68,14 @@ def test_electrode_is_an_equipotential(coarse_problem):
     on_surface = ng.Integrate(state.potential, mesh, ng.BND, definedon=mesh.Boundaries(names.ELECTRODE_BLOOD))
     area = ng.Integrate(1, mesh, ng.BND, definedon=mesh.Boundaries(names.ELECTRODE_BLOOD))
     assert on_surface / area == pytest.approx(state.voltage, rel=1e-4)
+
+
+def test_with_calibrated_resistance_puts_the_calibrated_r_into_the_scenario(coarse_problem):
+    from rfasim.physics.calibration import system_resistance, with_calibrated_resistance
+
+    problem, s = coarse_problem
+    calibrated = with_calibrated_resistance(s, problem.mesh)
+    sigma = problem.conductivity(problem.heat.new_field(s.thermal.body_temperature_c))
+    achieved = system_resistance(problem.mesh, calibrated, sigma, calibrated.electrical.external_resistance_ohm_m2)
+    assert achieved == pytest.approx(s.electrical.target_system_resistance_ohm, rel=1e-5)
+    assert calibrated.model_dump(exclude={"electrical"}) == s.model_dump(exclude={"electrical"})

@@ -52,3 +52,10 @@ def calibrate_on_mesh(mesh: ng.Mesh, scenario: Scenario) -> tuple[float, float]:
     problem = ElectroThermal(mesh, scenario)
     sigma = problem.conductivity(problem.heat.new_field(scenario.thermal.body_temperature_c))
     return calibrate_external_resistance(mesh, scenario, sigma)
+
+
+def with_calibrated_resistance(scenario: Scenario, mesh: ng.Mesh) -> Scenario:
+    """``scenario`` with R recalibrated on ``mesh`` (:func:`calibrate_on_mesh`)."""
+    resistance, _ = calibrate_on_mesh(mesh, scenario)
+    electrical = scenario.electrical.model_copy(update={"external_resistance_ohm_m2": resistance})
+    return scenario.model_copy(update={"electrical": electrical})

@@ -73,7 +73,7 @@ def with_mesh_size(scenario: Scenario, factor: float) -> Scenario:
 def mesh_levels(scenario: Scenario, factors: tuple[float, ...], threads: int | None = None) -> list[Level]:
     """The lesion of ``scenario`` on meshes with the sizes scaled by each of ``factors``, each with
     R recalibrated on it (the whole pipeline per level)."""
-    from rfasim.physics.calibration import calibrate_on_mesh
+    from rfasim.physics.calibration import with_calibrated_resistance
 
     if threads is not None:
         ng.SetNumThreads(threads)
@@ -83,9 +83,8 @@ def mesh_levels(scenario: Scenario, factors: tuple[float, ...], threads: int | N
         start = time.perf_counter()
         with ng.TaskManager():
             configuration = configure(variant, StageLog())
-            resistance, _ = calibrate_on_mesh(configuration.meshed.mesh, variant)
-        electrical = variant.electrical.model_copy(update={"external_resistance_ohm_m2": resistance})
-        run = run_scenario(variant.model_copy(update={"electrical": electrical}), threads=threads, configuration=configuration)
+            variant = with_calibrated_resistance(variant, configuration.meshed.mesh)
+        run = run_scenario(variant, threads=threads, configuration=configuration)
         damage = run.lesion.damage.to_mm()
         levels.append(Level(factor, *(damage[name] for name in LESION_QUANTITIES), time.perf_counter() - start, run.mesh.ne))
     return levels

@@ -18,7 +18,8 @@ import numpy as np
 
 from rfasim.config import build_scenario
 from rfasim.config.schema import Scenario
-from rfasim.pipeline import Configuration, StageLog, configure, measure, run_scenario
+from rfasim.physics.calibration import with_calibrated_resistance
+from rfasim.pipeline import StageLog, configure, measure, run_scenario
 from rfasim.verification.discretisation import LESION_QUANTITIES
 
 #: which stages a section's values feed: the whole pipeline, only the transient, only the measurement
@@ -78,14 +79,6 @@ class Variant:
         return {q: getattr(self, q) / getattr(base, q) - 1 for q in LESION_QUANTITIES}
 
 
-def calibrated(scenario: Scenario, configuration: Configuration) -> Scenario:
-    """``scenario`` with R recalibrated on ``configuration``'s mesh."""
-    from rfasim.physics.calibration import calibrate_on_mesh
-
-    resistance, _ = calibrate_on_mesh(configuration.meshed.mesh, scenario)
-    return _with(scenario, {"electrical": {"external_resistance_ohm_m2": resistance}})
-
-
 def _with(scenario: Scenario, override: dict) -> Scenario:
     return build_scenario(scenario.model_dump(), override)
 
@@ -101,7 +94,7 @@ def sensitivity(
     """The default's lesion and one :class:`Variant` per alternative of each choice."""
     log = StageLog()
     configuration = configure(scenario, log)
-    scenario = calibrated(scenario, configuration)
+    scenario = with_calibrated_resistance(scenario, configuration.meshed.mesh)
     base_run = run_scenario(scenario, threads=None, configuration=configuration)
     base = _variant("default", None, scenario, base_run.lesion)
     variants = []
@@ -115,7 +108,7 @@ def sensitivity(
             else:
                 own = configure(variant, log) if choice.stage == "configuration" else configuration
                 if choice.stage == "configuration":
-                    variant = calibrated(variant, own)
+                    variant = with_calibrated_resistance(variant, own.meshed.mesh)
                 lesion = run_scenario(variant, threads=None, configuration=own).lesion
             variants.append(_variant(choice.label, value, variant, lesion))
     return base, variants
