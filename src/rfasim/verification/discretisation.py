@@ -37,6 +37,12 @@ class Level:
     elements: int
 
 
+def _level(factor: float, run, start: float) -> Level:
+    """The :class:`Level` of ``run``, timed from ``start`` (perf_counter)."""
+    damage = run.lesion.damage.to_mm()
+    return Level(factor, *(damage[name] for name in LESION_QUANTITIES), time.perf_counter() - start, run.mesh.ne)
+
+
 def with_time_steps(scenario: Scenario, factor: float) -> Scenario:
     """``scenario`` with every protocol time step (RF, relaxation, its longest) multiplied by
     ``factor`` and the relaxation steps' growth raised to ``factor``: the step as a function of
@@ -60,8 +66,7 @@ def time_step_levels(scenario: Scenario, factors: tuple[float, ...], threads: in
         variant = with_time_steps(scenario, factor)
         start = time.perf_counter()
         run = run_scenario(variant, threads=threads, configuration=configuration)
-        damage = run.lesion.damage.to_mm()
-        levels.append(Level(factor, *(damage[name] for name in LESION_QUANTITIES), time.perf_counter() - start, run.mesh.ne))
+        levels.append(_level(factor, run, start))
     return levels
 
 
@@ -85,8 +90,7 @@ def mesh_levels(scenario: Scenario, factors: tuple[float, ...], threads: int | N
             configuration = configure(variant, StageLog())
             variant = with_calibrated_resistance(variant, configuration.meshed.mesh)
         run = run_scenario(variant, threads=threads, configuration=configuration)
-        damage = run.lesion.damage.to_mm()
-        levels.append(Level(factor, *(damage[name] for name in LESION_QUANTITIES), time.perf_counter() - start, run.mesh.ne))
+        levels.append(_level(factor, run, start))
     return levels
 
 

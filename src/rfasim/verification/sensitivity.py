@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Literal
 
-import numpy as np
 
 from rfasim.config import build_scenario
 from rfasim.config.schema import Scenario
@@ -79,10 +78,6 @@ class Variant:
         return {q: getattr(self, q) / getattr(base, q) - 1 for q in LESION_QUANTITIES}
 
 
-def _with(scenario: Scenario, override: dict) -> Scenario:
-    return build_scenario(scenario.model_dump(), override)
-
-
 def _variant(label: str, value: Any, scenario: Scenario, lesion) -> Variant:
     damage = lesion.damage.to_mm()
     return Variant(label, value, *(damage[q] for q in LESION_QUANTITIES), scenario.electrical.external_resistance_ohm_m2)
@@ -102,13 +97,14 @@ def sensitivity(
         for value in choice.alternatives:
             if on_variant is not None:
                 on_variant(f"{choice.label} = {value}")
-            variant = _with(scenario, choice.override(value))
+            variant = build_scenario(scenario.model_dump(), choice.override(value))
             if choice.stage == "lesion":
                 lesion = measure(variant, base_run.solver.tissue, base_run.electrothermal)
+            elif choice.stage == "transient":
+                lesion = run_scenario(variant, threads=None, configuration=configuration).lesion
             else:
-                own = configure(variant, log) if choice.stage == "configuration" else configuration
-                if choice.stage == "configuration":
-                    variant = with_calibrated_resistance(variant, own.meshed.mesh)
+                own = configure(variant, log)
+                variant = with_calibrated_resistance(variant, own.meshed.mesh)
                 lesion = run_scenario(variant, threads=None, configuration=own).lesion
             variants.append(_variant(choice.label, value, variant, lesion))
     return base, variants
@@ -184,5 +180,5 @@ def spans(base: Variant, variants: list[Variant]) -> dict[str, dict[str, float]]
         change = v.relative_change(base)
         entry = result.setdefault(v.label, dict.fromkeys(LESION_QUANTITIES, 0.0))
         for q in LESION_QUANTITIES:
-            entry[q] = float(np.maximum(entry[q], abs(change[q])))
+            entry[q] = max(entry[q], abs(change[q]))
     return result
