@@ -66,6 +66,7 @@ def test_defaults_are_the_papers_values():
     assert (m.thermistor.density, m.thermistor.specific_heat) == (32.0, 835.0)
     # electrical and thermal boundary conditions (paper §2.3)
     assert s.electrical.target_system_resistance_ohm == 121.0
+    assert (s.electrical.calibration_contact_force_g, s.electrical.calibration_angle_deg) == (10.0, 0.0)
     assert s.thermal.body_temperature_c == 37.0
     assert s.thermal.saline_temperature_c == 28.0
     # flow (paper §2.6)

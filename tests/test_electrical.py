@@ -79,3 +79,32 @@ def test_with_calibrated_resistance_puts_the_calibrated_r_into_the_scenario(coar
     achieved = system_resistance(problem.mesh, calibrated, sigma, calibrated.electrical.external_resistance_ohm_m2)
     assert achieved == pytest.approx(s.electrical.target_system_resistance_ohm, rel=1e-5)
     assert calibrated.model_dump(exclude={"electrical"}) == s.model_dump(exclude={"electrical"})
+
+
+def test_the_calibration_case_is_the_scenario_moved_to_the_calibration_placement():
+    from rfasim.physics.calibration import calibration_scenario
+
+    s = scenario(placement={"contact_force_g": 20.0, "angle_deg": 60.0, "tilt_direction": "upstream"})
+    calibration = calibration_scenario(s)
+    assert (calibration.placement.contact_force_g, calibration.placement.angle_deg) == (10.0, 0.0)
+    assert calibration.placement.tilt_direction == "upstream"
+    assert calibration.model_dump(exclude={"placement"}) == s.model_dump(exclude={"placement"})
+    # the default scenario is its own calibration case
+    default = scenario()
+    assert calibration_scenario(default) == default
+
+
+def test_a_tilted_scenario_gets_the_r_of_its_calibration_case(coarse_problem, mesh_at):
+    """R is tuned at 10 g / 0° and kept for every scenario (paper §2.4): a 60° scenario's R is
+    the 0° mesh's, not the one that would give R_sys = 121 Ω on its own mesh."""
+    from rfasim.physics.calibration import calibrate_on_mesh, with_calibrated_resistance
+
+    problem, s = coarse_problem
+    tilted = scenario(protocol=SHORT_PROTOCOL, placement={"angle_deg": 60.0})
+    tilted_mesh = mesh_at(60.0, "downstream")
+    calibrated = with_calibrated_resistance(tilted, tilted_mesh)
+    own, _ = calibrate_on_mesh(tilted_mesh, tilted)
+    expected, _ = calibrate_on_mesh(problem.mesh, s)
+    assert calibrated.electrical.external_resistance_ohm_m2 == pytest.approx(expected, rel=1e-5)
+    assert abs(own / expected - 1) > 1e-3
+    assert calibrated.placement == tilted.placement

@@ -138,14 +138,15 @@ def calibrate(
     resolution: Optional[Resolution] = ResolutionOpt,
     threads: int = typer.Option(min(2, os.cpu_count() or 1), "--threads"),
 ) -> None:
-    """Find the Robin resistance R that gives R_sys = target at body temperature on the mesh of the
-    scenario's placement (the contact-deformed tissue with placement.method = mechanics)."""
+    """Find the Robin resistance R that gives R_sys = target at body temperature in the scenario's
+    calibration case (its placement moved to electrical.calibration_contact_force_g and
+    calibration_angle_deg; the contact-deformed tissue with placement.method = mechanics)."""
     import ngsolve as ng
 
-    from rfasim.physics.calibration import calibrate_on_mesh
+    from rfasim.physics.calibration import calibrate_on_mesh, calibration_scenario
     from rfasim.pipeline import StageLog, configure
 
-    scenario = resolve(scenario_file, overrides_from_flags(None, None, None, None, resolution))
+    scenario = calibration_scenario(resolve(scenario_file, overrides_from_flags(None, None, None, None, resolution)))
     ng.SetNumThreads(threads)
     with ng.TaskManager():
         mesh = configure(scenario, StageLog(), flow=False).meshed.mesh

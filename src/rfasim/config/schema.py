@@ -176,6 +176,10 @@ class ElectricalConfig(Section):
     target_system_resistance_ohm: float = quantity(
         121.0, "Ohm", "paper §2.3", "R_sys = V²/P at the start of ablation in the calibration case", gt=0
     )
+    calibration_contact_force_g: float = quantity(
+        10.0, "g", "paper §2.4", "contact force of the calibration case: R is tuned there and kept for every scenario", gt=0
+    )
+    calibration_angle_deg: float = quantity(0.0, "deg", "paper §2.4 (model.md §7)", "tilt of the calibration case", ge=0, le=90)
 
 
 class ThermalConfig(Section):

@@ -54,8 +54,25 @@ def calibrate_on_mesh(mesh: ng.Mesh, scenario: Scenario) -> tuple[float, float]:
     return calibrate_external_resistance(mesh, scenario, sigma)
 
 
+def calibration_scenario(scenario: Scenario) -> Scenario:
+    """``scenario`` placed as its calibration case (``electrical.calibration_contact_force_g`` at
+    ``electrical.calibration_angle_deg``): R is tuned there and kept for every scenario (paper §2.4)."""
+    electrical = scenario.electrical
+    placement = scenario.placement.model_copy(
+        update={"contact_force_g": electrical.calibration_contact_force_g, "angle_deg": electrical.calibration_angle_deg}
+    )
+    return scenario.model_copy(update={"placement": placement})
+
+
 def with_calibrated_resistance(scenario: Scenario, mesh: ng.Mesh) -> Scenario:
-    """``scenario`` with R recalibrated on ``mesh`` (:func:`calibrate_on_mesh`)."""
-    resistance, _ = calibrate_on_mesh(mesh, scenario)
+    """``scenario`` with R recalibrated (:func:`calibrate_on_mesh`) on its calibration case
+    (:func:`calibration_scenario`): on ``mesh``, the scenario's own mesh, when the scenario is that
+    case; otherwise on the calibration case's mesh, built here (contact and deformed mesh, no flow)."""
+    from rfasim.pipeline import StageLog, configure
+
+    calibration = calibration_scenario(scenario)
+    if calibration != scenario:
+        mesh = configure(calibration, StageLog(), flow=False).meshed.mesh
+    resistance, _ = calibrate_on_mesh(mesh, calibration)
     electrical = scenario.electrical.model_copy(update={"external_resistance_ohm_m2": resistance})
     return scenario.model_copy(update={"electrical": electrical})

@@ -303,8 +303,8 @@ def time_step_convergence() -> list[Check]:
 def mesh_convergence() -> list[Check]:
     """Mesh convergence of the lesion: D, W, V of 10 g / 0° and 20 g / 60° with every mesh size
     of the default preset (contact patch, electrode, lesion zone, far field) scaled by 1.25, 1
-    and 0.8, the whole pipeline rerun per level and R recalibrated on each mesh (R_sys = 121 Ω
-    at 37 °C). Richardson extrapolation (ratio 1.25) gives the h → 0 value that the default
+    and 0.8, the whole pipeline rerun per level and R recalibrated at each mesh size on the
+    calibration case (R_sys = 121 Ω at 37 °C, 10 g / 0°; kept for 20 g / 60°). Richardson extrapolation (ratio 1.25) gives the h → 0 value that the default
     mesh's value must lie within 2 % of. The section lists the levels' element counts."""
     from rfasim.verification.discretisation import mesh_levels
 
@@ -392,6 +392,8 @@ def sensitivity_study(out: Path) -> list[Check]:
 OPEN_FAILURES: dict[str, str] = {
     "mesh_convergence": "V is not within 2 % at the default mesh (10 g / 0°: 57.2 against 60.1 mm³ at 0.8 h); "
                         "the converged resolution is finer than medium (docs/calibration.md)",
+    "time_step_convergence": "V is ~3 % below its Δt → 0 extrapolation at the default steps (order 0.7), and the 20 g / 60° "
+                             "width has no observed order (docs/calibration.md)",
     "calibration_case": "the published lesion is out of reach at the current defaults (docs/calibration.md)",
     "sensitivity": "κ = 100 kPa moves the lesion by more than 2 % (docs/calibration.md)",
 }

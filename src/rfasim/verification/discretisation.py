@@ -6,7 +6,8 @@ each level only reruns the electro-thermal transient and the lesion measurement.
 both protocol steps (RF and relaxation) by the same factor.
 Mesh: each level runs the whole pipeline with every mesh size of the resolution preset scaled by
 the level's factor (``mesh.size_factor``; contact patch, electrode, lesion zone, far field), and
-R recalibrated on its own mesh, as the paper calibrates it on its model. With three levels refined by a constant ratio r,
+R recalibrated on the calibration case's mesh of that level (10 g / 0°: the paper tunes R there on
+its model and keeps it for every scenario). With three levels refined by a constant ratio r,
 the observed order is p = log(|q₁ − q₂| / |q₂ − q₃|) / log r and the Richardson estimate of the
 error left at the middle level is |q₂ − q₃| · r^p / (r^p − 1) (Roache 1998, §5.4).
 """
@@ -77,7 +78,7 @@ def with_mesh_size(scenario: Scenario, factor: float) -> Scenario:
 
 def mesh_levels(scenario: Scenario, factors: tuple[float, ...], threads: int | None = None) -> list[Level]:
     """The lesion of ``scenario`` on meshes with the sizes scaled by each of ``factors``, each with
-    R recalibrated on it (the whole pipeline per level)."""
+    R recalibrated on the calibration case at that mesh size (the whole pipeline per level)."""
     from rfasim.physics.calibration import with_calibrated_resistance
 
     if threads is not None:
