@@ -304,8 +304,9 @@ def mesh_convergence() -> list[Check]:
     """Mesh convergence of the lesion: D, W, V of 10 g / 0° and 20 g / 60° with every mesh size
     of the default preset (contact patch, electrode, lesion zone, far field) scaled by 1.25, 1
     and 0.8, the whole pipeline rerun per level and R recalibrated at each mesh size on the
-    calibration case (R_sys = 121 Ω at 37 °C, 10 g / 0°; kept for 20 g / 60°). Richardson extrapolation (ratio 1.25) gives the h → 0 value that the default
-    mesh's value must lie within 2 % of. The section lists the levels' element counts."""
+    calibration case (R_sys = 121 Ω at 37 °C, 10 g / 0°; kept for 20 g / 60°). Richardson
+    extrapolation (ratio 1.25) gives the h → 0 value that the default mesh's value must lie
+    within 2 % of. The section lists the levels' element counts."""
     from rfasim.verification.discretisation import mesh_levels
 
     def describe(scenario, levels) -> str:
