@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from dataclasses import replace
 
 import ngsolve as ng
 import numpy as np
@@ -71,13 +72,16 @@ def test_transient_mean_conserves_mass_and_reports_its_window():
 
 def test_later_phases_reuse_the_first_phase_factorisations():
     """The phases of one IrrigationFlow share the momentum factorisation (GMRes preconditioned by
-    it) and the projection's: the later phases factorise nothing and still conserve mass."""
+    it) and the projection's: the later phases factorise nothing and still conserve mass. The
+    rent-or-buy refresh is off here: it compares wall-clock times, so on a loaded machine it may
+    legitimately refresh (tests/test_fem.py tests that rule with a clock of its own)."""
     sc, meshed = _catheter()
+    settings = replace(QUICK_MEAN, transient_rent_or_buy=False)
     with ng.TaskManager():
-        problem = IrrigationFlow(meshed.mesh, sc, meshed, QUICK_MEAN)
-        first = problem.solve(17.0, QUICK_MEAN)
+        problem = IrrigationFlow(meshed.mesh, sc, meshed, settings)
+        first = problem.solve(17.0, settings)
         projection_factor = problem.projection._inverse
-        later = [problem.solve(rate, QUICK_MEAN, initial=first) for rate in (2.0, 0.0)]
+        later = [problem.solve(rate, settings, initial=first) for rate in (2.0, 0.0)]
     assert first.diagnostics["factorizations"] >= 1
     assert problem.projection._inverse is projection_factor
     for flow, rate in zip(later, (2.0, 0.0)):

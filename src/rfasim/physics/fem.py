@@ -30,11 +30,13 @@ class ReusedFactorization:
 
     ``rent_or_buy``: also refresh once the Krylov time spent since the last factorization exceeds
     what that factorization cost — total cost within a factor of two of the best refresh schedule
-    without knowing how fast the matrices drift. ``factorise(matrix, freedofs)``: the direct
-    solver (default: NGSolve's sparse Cholesky, or UMFPACK when not symmetric)."""
+    without knowing how fast the matrices drift; the times are read from ``clock`` (seconds).
+    ``factorise(matrix, freedofs)``: the direct solver (default: NGSolve's sparse Cholesky, or
+    UMFPACK when not symmetric)."""
 
     def __init__(self, freedofs, symmetric: bool, tolerance: float = 1e-11, max_iterations: int = 25,
-                 factorise: Callable[[ng.BaseMatrix, object], ng.BaseMatrix] | None = None, rent_or_buy: bool = False):
+                 factorise: Callable[[ng.BaseMatrix, object], ng.BaseMatrix] | None = None, rent_or_buy: bool = False,
+                 clock: Callable[[], float] = time.perf_counter):
         self.freedofs = freedofs
         self.symmetric = symmetric
         self.tolerance = tolerance
@@ -43,6 +45,7 @@ class ReusedFactorization:
             lambda matrix, free: matrix.Inverse(free, inverse="sparsecholesky" if symmetric else "umfpack")
         )
         self.rent_or_buy = rent_or_buy
+        self.clock = clock
         self._factor = None
         self._fixed = None  # mask of the dofs outside freedofs (built on first use)
         self._factor_s = 0.0
@@ -52,9 +55,9 @@ class ReusedFactorization:
 
     def _refactor(self, matrix: ng.BaseMatrix) -> None:
         self._factor = None  # free the old factors first (memory)
-        start = time.perf_counter()
+        start = self.clock()
         self._factor = self.factorise(matrix, self.freedofs)
-        self._factor_s = time.perf_counter() - start
+        self._factor_s = self.clock() - start
         self._krylov_s = 0.0
         self.factorizations += 1
 
@@ -66,7 +69,7 @@ class ReusedFactorization:
         guess saves iterations instead of buying accuracy."""
         affordable = not self.rent_or_buy or self._krylov_s < self._factor_s
         if self._factor is not None and self.max_iterations > 0 and affordable:
-            start = time.perf_counter()
+            start = self.clock()
             target, residual = self.tolerance, rhs
             if initial is not None:
                 residual = rhs.CreateVector()
@@ -76,13 +79,13 @@ class ReusedFactorization:
                 residual.FV().NumPy()[self._fixed] = 0.0  # the residual of the free equations only
                 target = self.tolerance * ng.Norm(rhs) / max(ng.Norm(residual), 1e-300)
             if target >= 1.0:
-                self._krylov_s += time.perf_counter() - start
+                self._krylov_s += self.clock() - start
                 return initial
             krylov = (CGSolver if self.symmetric else GMResSolver)(
                 mat=matrix, pre=self._factor, tol=target, maxiter=self.max_iterations
             )
             solution = krylov.Solve(residual)
-            self._krylov_s += time.perf_counter() - start
+            self._krylov_s += self.clock() - start
             self.iterations += krylov.iterations
             residuals = krylov.residuals
             if residuals and residuals[-1] <= target * max(residuals[0], 1e-300):

@@ -78,6 +78,9 @@ class FlowSolverSettings:
     #: every step). 50: the first step after the jets switch off (0 mL/min) needs ~30 from a zero
     #: guess, far cheaper than a refresh (docs/flow.md, "The whole flow stage")
     transient_krylov_max_iterations: int = 50
+    #: also refresh by the rent-or-buy rule (wall-clock Krylov time against the factorisation's);
+    #: False: only when GMRes fails, which does not depend on the machine's load
+    transient_rent_or_buy: bool = True
     transient_krylov_tolerance: float = 1e-3  # relative to the residual of the step's increment (docs/flow.md)
     projection: Literal["hybrid", "mixed"] = "hybrid"  # RT0 projection solver (same solution)
     #: transient_mean: ball around the tip centre of the diagnostic mean_window_change_tip
@@ -704,7 +707,7 @@ class IrrigationFlow:
             method = settings.factorization
             self._transient_solver = ReusedFactorization(
                 self.momentum.freedofs, symmetric=False, tolerance=settings.transient_krylov_tolerance,
-                max_iterations=settings.transient_krylov_max_iterations, rent_or_buy=True,
+                max_iterations=settings.transient_krylov_max_iterations, rent_or_buy=settings.transient_rent_or_buy,
                 factorise=lambda matrix, free: _factorise(matrix, free, method))
         return self._transient_solver
 
