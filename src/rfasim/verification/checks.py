@@ -392,7 +392,9 @@ def sensitivity_study(out: Path) -> list[Check]:
 #: where it is discussed (the report's test requires them to fail, so an entry goes once it passes)
 OPEN_FAILURES: dict[str, str] = {
     "mesh_convergence": "V is not within 2 % at the default mesh (10 g / 0°: 57.2 against 60.1 mm³ at 0.8 h); "
-                        "the converged resolution is finer than medium (docs/calibration.md)",
+                        "the converged resolution is finer than medium. The 20 g / 60° rows predate commit 0e7792e: "
+                        "R was calibrated on that case's own meshes, not on the calibration case's; "
+                        "they are to be rerun (docs/calibration.md)",
     "time_step_convergence": "V is ~3 % below its Δt → 0 extrapolation at the default steps (order 0.7), and the 20 g / 60° "
                              "width has no observed order (docs/calibration.md)",
     "calibration_case": "the published lesion is out of reach at the current defaults (docs/calibration.md)",
