@@ -329,17 +329,19 @@ def calibration_case() -> list[Check]:
     against the paper's R_sys = 121 Ω (what R is calibrated on), and D, W, V against the one
     published Table 2 entry, within 3 %."""
     from rfasim.config import build_scenario
+    from rfasim.physics.calibration import calibration_scenario
     from rfasim.pipeline import run_scenario
     from rfasim.study import PUBLISHED
 
-    scenario = build_scenario(overrides={"placement": {"contact_force_g": 10.0, "angle_deg": 0.0}})
+    scenario = calibration_scenario(build_scenario())
+    placement = scenario.placement.contact_force_g, scenario.placement.angle_deg
     run = run_scenario(scenario, threads=None)
-    section = f"Calibration case 10 g / 0°, {scenario.mesh.resolution}"
+    section = f"Calibration case {placement[0]:g} g / {placement[1]:g}°, {scenario.mesh.resolution}"
     damage = run.lesion.damage.to_mm()
     checks = [Check(section, "R_sys at t = 0", run.electrothermal.initial_impedance,
                     scenario.electrical.target_system_resistance_ohm, IMPEDANCE_TOLERANCE, "within relative", "Ω",
                     "paper §2.4 (R tuned on it)")]
-    for quantity, value in PUBLISHED[(10.0, 0.0)].items():
+    for quantity, value in PUBLISHED[placement].items():
         name, unit = quantity.rsplit("_", 1)
         checks.append(Check(section, name, damage[quantity], value, CALIBRATION_TOLERANCE, "within relative",
                             unit.replace("mm3", "mm³"), "paper Table 2 (the published case)"))
