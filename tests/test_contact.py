@@ -60,9 +60,42 @@ def test_force_target_and_penetration(angle, grams):
     assert state.converged
     assert state.force_g == pytest.approx(grams, rel=0.01)
     assert state.max_penetration <= 0.02 * state.indentation
-    # the reaction is the force along the push direction (the catheter axis by default)
-    assert state.force == pytest.approx(float(np.dot(state.force_vector, state.push_direction)))
+    # the controlled force is the magnitude of the resultant (the default), pushed along the axis
+    assert state.force == pytest.approx(float(np.linalg.norm(state.force_vector)), rel=1e-12)
     assert state.push_direction == pytest.approx(tuple(-a for a in state.axis))
+
+
+@functools.lru_cache(maxsize=None)
+def controlled(component: str, angle: float = 60.0, grams: float = 10.0):
+    law = CostaLaw(10.3e3, 500e3, COEFFICIENT_SETS["usyk2002"])
+    solver = ContactSolver(law, RADIUS, angle, THICKNESS, 40e-3, replace(COARSE, force_component=component))
+    return solver.solve_force(grams * GRAM_FORCE), solver.log
+
+
+@pytest.mark.parametrize("component", ["magnitude", "push", "vertical"])
+def test_each_force_component_is_controlled_at_60deg(component):
+    """At 60° the three forces differ: the frictionless resultant is close to the tissue normal,
+    so its component along the tilted axis is about half its magnitude. Whichever is controlled
+    meets the target within 1 % (the bordered Newton on the push force, its target corrected by
+    the ratio), and the resultant points into the tissue, tilted less than the catheter."""
+    state, log = controlled(component)
+    vector = np.array(state.force_vector)
+    forces = {"magnitude": np.linalg.norm(vector), "push": vector @ np.array(state.push_direction), "vertical": -vector[2]}
+    print(f"{component}: {({k: round(v / GRAM_FORCE, 4) for k, v in forces.items()})} g, δ {state.indentation_mm:.4f} mm, "
+          f"{state.newton_iterations} Newton its, {state.load_steps} solves")
+    assert forces[component] == pytest.approx(10 * GRAM_FORCE, rel=0.01)
+    assert state.force == pytest.approx(forces[component], rel=1e-12)
+    tilt_of_resultant = math.degrees(math.acos(forces["vertical"] / forces["magnitude"]))
+    assert tilt_of_resultant < 30.0
+    assert forces["push"] < 0.7 * forces["magnitude"]
+    assert not any("falling back to the secant" in line for line in log)
+
+
+def test_magnitude_control_indents_less_than_push_control_at_60deg():
+    """10 g of resultant (what the catheter displays) is less load than 10 g along the axis."""
+    (magnitude, _), (push, _) = controlled("magnitude"), controlled("push")
+    assert magnitude.indentation < 0.85 * push.indentation
+    assert np.linalg.norm(push.force_vector) > 1.4 * np.linalg.norm(magnitude.force_vector)
 
 
 def test_indentation_at_10g_0deg_is_in_the_published_range():
@@ -82,7 +115,10 @@ def test_more_force_pushes_deeper_over_a_larger_area(angle):
 def test_mirror_symmetry():
     plus, minus = result(60.0, 10.0), result(-60.0, 10.0)
     assert minus.indentation == pytest.approx(plus.indentation, rel=0.02)
-    assert minus.contact_area == pytest.approx(plus.contact_area, rel=0.03)
+    # the patch under 10 g of resultant (1.5 mm²) spans ~10 top triangles of the coarse mesh, and
+    # the ±θ meshes are not mirror images: their areas differ by 3.3 % (at 10 g along the axis,
+    # 2.5 mm², by < 3 %)
+    assert minus.contact_area == pytest.approx(plus.contact_area, rel=0.04)
     assert minus.contact_centroid[0] == pytest.approx(-plus.contact_centroid[0], rel=0.03)
     assert abs(plus.contact_centroid[1]) < 0.02 * abs(plus.contact_centroid[0])
     assert abs(plus.contact_centroid[0]) > 0.3e-3  # the tilted patch is off-centre
@@ -121,7 +157,9 @@ def test_bordered_and_secant_force_control_agree():
     """The bordered Newton (push s as an unknown, the default) and the secant on F^{2/3}(s) find
     the same state; the bordered one in a single solve with the force at the target to roundoff."""
     bordered = result(0.0, 10.0)
-    assert bordered.load_steps == 1 and len(bordered.history) == 1
+    # at 0° the resultant is vertical but for the mesh's asymmetry (4e-5 of its magnitude): one
+    # bordered solve on the push force and at most one correction of its target
+    assert bordered.load_steps <= 2 and len(bordered.history) == bordered.load_steps
     assert bordered.force_g == pytest.approx(10.0, rel=1e-5)
     law = CostaLaw(10.3e3, 500e3, COEFFICIENT_SETS["usyk2002"])
     secant_settings = ContactSettings(contact_h_mm=0.6, block_radius_mm=10.0, force_control="secant")

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import functools
+import math
 
 import ngsolve as ng
+import numpy as np
 import pytest
 
 from rfasim.geometry import names
@@ -38,27 +40,59 @@ def _ablation(irrigation: float | None):
         if irrigation is not None:
             flow = {irrigation: solve_flow(mesh, sc, meshed, irrigation, settings=QUICK)}
         solver = ElectroThermal(mesh, sc, flow)
+        inlet = boundary_vertex_set(mesh, names.IRRIGATION_INLET)
         lows = [float(solver.initial_temperature().vec.FV().NumPy().min())]
+        inflow_heat, inlet_lows = [], []
         step = solver.heat.step
 
-        def recording_step(*args, **kwargs):  # the lowest temperature of every step
+        def recording_step(*args, **kwargs):  # the lowest temperature and the inflow heat of every step
             following = step(*args, **kwargs)
-            lows.append(float(following.vec.FV().NumPy().min()))
+            lows.append(float(np.delete(following.vec.FV().NumPy()[: mesh.nv], inlet).min()))
+            inlet_lows.append(float(following.vec.FV().NumPy()[inlet].min()))
+            inflow_heat.append(solver.heat.inflow_heat(following))
             return following
 
         solver.heat.step = recording_step
         result = solver.run()
         lesion = measure(sc, solver.tissue, result)
-    interface = sorted({v.nr for el in mesh.Elements(ng.BND) if el.mat == names.ELECTRODE_TISSUE for v in el.vertices})
+    interface = boundary_vertex_set(mesh, names.ELECTRODE_TISSUE)
+    rim = sorted(set(inlet) & set(boundary_vertex_set(mesh, names.IRRIGATION_WALL)))
     temperature = result.rf_off.temperature.vec.FV().NumPy()
+    inlet_mean = ng.Integrate(result.rf_off.temperature, mesh, ng.BND, definedon=mesh.Boundaries(names.IRRIGATION_INLET))
+    inlet_mean /= ng.Integrate(1, mesh, ng.BND, definedon=mesh.Boundaries(names.IRRIGATION_INLET))
     return {"interface_max": float(temperature[interface].max()), "lowest": min(lows),
-            "surface_width": lesion.isotherm.surface_width}
+            "surface_width": lesion.isotherm.surface_width, "inflow_heat": inflow_heat,
+            "inlet_mean": inlet_mean, "rim_min": float(temperature[rim].min()), "inlet_centre_min": float(temperature[inlet].min()), "inlet_lowest": min(inlet_lows, default=math.nan)}
+
+
+def boundary_vertex_set(mesh: ng.Mesh, boundary: str) -> list[int]:
+    return sorted({v.nr for el in mesh.Elements(ng.BND) if el.mat == boundary for v in el.vertices})
 
 
 def test_irrigation_cools_the_interface_and_nothing_undershoots_the_saline():
+    """Away from the inlet nothing falls below the saline's 28 °C by more than 0.5 °C (SUPG alone
+    undershoots by 1.4 °C here; the shock capturing prevents it). On the inlet disc itself the
+    weak inflow condition carries exactly the saline's enthalpy ρcQ·28 °C, so where the rim is
+    warmed by the electrode the centre vertex of this coarse disc (one inner vertex) compensates
+    below 28 °C: bounded here by 1 °C."""
     irrigated, dry = _ablation(17.0), _ablation(0.0)
     assert irrigated["interface_max"] < dry["interface_max"]
     assert irrigated["lowest"] > 27.5 and dry["lowest"] > 27.5
+    assert irrigated["inlet_lowest"] > 27.0
+
+
+def test_saline_brings_its_temperature_in_only_while_it_flows():
+    """The inlet condition is the enthalpy of the entering saline (bioheat module doc), not a
+    Dirichlet face: with irrigation off it exchanges no heat and the channel warms; at 17 mL/min
+    the inlet stays near 28 °C while the electrode metal at the inlet's rim is free (it was held
+    at 28 °C by the Dirichlet face before)."""
+    irrigated, dry = _ablation(17.0), _ablation(0.0)
+    print({k: v for k, v in irrigated.items() if k != "inflow_heat"}, {k: v for k, v in dry.items() if k != "inflow_heat"})
+    assert dry["inflow_heat"] == [0.0] * len(dry["inflow_heat"])
+    assert dry["inlet_mean"] > 29.0
+    assert all(abs(heat) > 0.01 for heat in irrigated["inflow_heat"])  # [W]: the condition acts while saline flows
+    assert irrigated["inlet_mean"] < 29.0
+    assert irrigated["rim_min"] > irrigated["inlet_centre_min"] + 1.0
 
 
 def test_blood_stream_narrows_the_surface_lesion():

@@ -240,7 +240,9 @@ class ContactConfig(Section):
         "axis", "the catheter is pushed along its axis (towards the tip) or straight down"
     )
     force_component: Literal["push", "vertical", "magnitude"] = option(
-        "push", "which component of the contact reaction equals contact_force_g (docs/contact.md)"
+        "magnitude", "which force of the electrode on the tissue equals contact_force_g: the magnitude of the resultant, "
+        "its component along the push, or its vertical component (docs/contact.md)",
+        source="model.md §2.1: a contact-force catheter (TactiCath, SmartTouch) measures the tip force vector and displays its magnitude",
     )
     block_radius_mm: float = quantity(15.0, "mm", "choose (block-size study, docs/contact.md)", "radius of the solved tissue block", gt=0)
     penalty_factor: float = quantity(100.0, "1", "choose (penetration ≤ 1 % of δ, docs/contact.md)", "penalty ε = factor · C·max(b) / h", gt=0)

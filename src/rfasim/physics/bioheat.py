@@ -1,8 +1,13 @@
 """Transient bioheat equation (paper eq. (1)), implicit Euler with lagged coefficients.
 
     ρc(T) (∂T/∂t + w·∇T) − div(k(T)∇T) = q      in Ω,
-    T = T_D on the Dirichlet boundaries (body temperature outside, saline at the channel inlet),
-    k∇T·n = 0 elsewhere (shaft exit).
+    T = T_D on the Dirichlet boundaries (body temperature outside),
+    k∇T·n = 0 elsewhere (shaft exit),
+    and on an inflow face Γ_in (the channel inlet, an interface inside the mesh) the enthalpy of
+    the entering fluid weakly (Danckwerts): the term ∫_{Γ_in} β (T − T_in) v ds with
+    β = ρc_in |w·n| [W/(m²K)]. With div w = 0 the advective term then takes in exactly
+    ρc_in |w·n| T_in through Γ_in; where and while nothing flows in (β = 0) the face is an
+    ordinary interface and exchanges no heat through the condition.
 
 One step from Tⁿ to Tⁿ⁺¹ with ρc, k evaluated at Tⁿ:
     ∫ ρc(Tⁿ) (Tⁿ⁺¹ − Tⁿ)/Δt v + ρc(Tⁿ)(w·∇Tⁿ⁺¹) v + k(Tⁿ)∇Tⁿ⁺¹·∇v dx
@@ -67,11 +72,14 @@ class HeatSolver:
         stabilised: bool = True,
         shock_capturing: float = 0.5,
         advected_region: str | None = None,
+        inflow: tuple[str, ng.CoefficientFunction, float] | None = None,
     ):
         self.mesh = mesh
         #: the subdomains where the velocity can be non-zero (None: all); the advective and
         #: stabilisation terms are integrated there only
         self.advected_region = advected_region
+        #: (boundary, β = ρc_in|w·n| [W/(m²K)], T_in [°C]) of the weak inflow condition, or None
+        self.inflow = inflow
         self.space = ng.H1(mesh, order=order, dirichlet=dirichlet)
         self.heat_capacity = heat_capacity
         self.conductivity = conductivity
@@ -133,7 +141,18 @@ class HeatSolver:
             if self._advects_stabilised and self.shock_capturing > 0:
                 advective += self._element_constant(self._crosswind_diffusion()) * ng.grad(u) * ng.grad(v)
             form += advective.Compile() * self._dx_advected
+        if self.inflow is not None:
+            boundary, beta, _ = self.inflow
+            form += beta * u * v * ng.ds(definedon=self.mesh.Boundaries(boundary))
         return form
+
+    def inflow_heat(self, temperature: ng.GridFunction) -> float:
+        """Heat the inflow condition adds at ``temperature`` [W]: ∫_{Γ_in} β (T_in − T) ds."""
+        if self.inflow is None:
+            return 0.0
+        boundary, beta, inflow_temperature = self.inflow
+        return float(ng.Integrate(beta * (inflow_temperature - temperature), self.mesh, ng.BND,
+                                  definedon=self.mesh.Boundaries(boundary)))
 
     def new_field(self, value: float) -> ng.GridFunction:
         field = ng.GridFunction(self.space, "temperature")
@@ -159,6 +178,9 @@ class HeatSolver:
         linear += (heat * v).Compile() * self._dx
         if self._advects_stabilised:
             linear += (self._tau * heat * (self.velocity * ng.grad(v))).Compile() * self._dx_advected
+        if self.inflow is not None:
+            boundary, beta, inflow_temperature = self.inflow
+            linear += beta * inflow_temperature * v * ng.ds(definedon=self.mesh.Boundaries(boundary))
         linear.Assemble()
 
         following = ng.GridFunction(self.space, "temperature")

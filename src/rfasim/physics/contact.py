@@ -14,9 +14,10 @@ surface at the origin (lowest point at z = 0); it is then translated by ``s`` al
 direction (the catheter axis towards the tip by default, or vertical).  The indentation depth is
 δ = s·|p_z| (the lowest point of the capsule stays on the hemisphere for tilts in [0°, 90°]).
 
-Force control: s is found by a safeguarded secant iteration on F^{2/3}(s) (Hertz: F ∝ δ^{3/2},
-so F^{2/3} is nearly linear in s), each solve continuing from the nearest converged state with a
-linear predictor.  See docs/contact.md for the choices and their justification.
+Force control: the controlled force is the magnitude of the resultant by default (what a
+contact-force catheter displays). s is a Newton unknown beside u (bordered Newton on the force
+along the push, corrected by the ratio to the controlled force), with a safeguarded secant on
+F^{2/3}(s) as the fallback (Hertz: F ∝ δ^{3/2}, so F^{2/3} is nearly linear in s).  See docs/contact.md for the choices and their justification.
 """
 
 from __future__ import annotations
@@ -52,9 +53,10 @@ class ContactSettings:
 
     #: direction in which the catheter is pushed: along its axis (towards the tip) or straight down
     push_direction: Literal["axis", "vertical"] = "axis"
-    #: which component of the total contact reaction is controlled: along the push direction,
-    #: vertical, or the magnitude of the resultant
-    force_component: Literal["push", "vertical", "magnitude"] = "push"
+    #: which force of the electrode on the tissue is controlled: the magnitude of the resultant
+    #: (what a contact-force catheter displays, docs/contact.md), its component along the push
+    #: direction, or its vertical component
+    force_component: Literal["push", "vertical", "magnitude"] = "magnitude"
     #: radius of the solved tissue block [mm] (None: the domain radius); force insensitive, docs
     block_radius_mm: float | None = 15.0
     #: depth of the solved block [mm] (None: the full tissue thickness)
@@ -74,12 +76,17 @@ class ContactSettings:
     #: penalty ε = penalty_factor · μ_ref / h_contact with μ_ref = C·max(b) (the stiffest
     #: small-strain shear modulus)
     penalty_factor: float = 100.0
-    #: force control: "bordered" (the push is a Newton unknown, one solve, docs/contact.md) or
-    #: "secant" (a secant on F^{2/3}(s), one Newton solve per trial push); "bordered" applies
-    #: to the force along the push direction and falls back to the secant when it fails
+    #: force control: "bordered" (the push is a Newton unknown, docs/contact.md; for a force
+    #: other than the one along the push, its target is corrected by the force ratio) or
+    #: "secant" (a secant on F^{2/3}(s), one Newton solve per trial push); "bordered" falls
+    #: back to the secant when it fails
     force_control: Literal["bordered", "secant"] = "bordered"
-    #: relative tolerance on the force target
+    #: relative tolerance on the force target (the secant's stopping test)
     force_tolerance: float = 0.004
+    #: relative tolerance of the controlled force in the bordered force control: it meets the
+    #: force along the push to roundoff, another force by push-target corrections, each a warm
+    #: solve of ~4 Newton iterations
+    bordered_force_tolerance: float = 1e-5
     max_force_iterations: int = 20
     #: first load step and the largest load step, as increments of the indentation depth [mm]
     #: (the push increment is this divided by |p_z|)
@@ -357,7 +364,8 @@ class ContactSolver:
         self._states: list[tuple[float, np.ndarray]] = [(0.0, np.zeros(len(self.u.vec)))]
         self.newton_iterations = 0
         self.load_steps = 0
-        self._history: list[tuple[float, float]] = []
+        self._history: list[tuple[float, float]] = []  # (push, controlled force) of every converged state
+        self._push_history: list[tuple[float, float]] = []  # (push, force along the push) of the same states
         # bordered Newton of the force control (see _newton): the Gauss–Newton coupling of u and
         # the push s, b(v) = ∂²Π/∂u∂s = −ε∫H(−g)(n·p)(n·v) dA₀, and c = ∂²Π/∂s² = ε∫H(−g)(n·p)² dA₀
         gap_k, normal_k = _capsule_gap_cf(X + self.u, centre_cf, axis_cf, electrode_radius)
@@ -557,10 +565,12 @@ class ContactSolver:
             self.log.append(f"converged at push {target / MM:.5f} mm")
             self._states.append((target, self.u.vec.FV().NumPy().copy()))
             targets.pop()
-        force = self._controlled_force(self.force_vector())
+        vector = self.force_vector()
+        force = self._controlled_force(vector)
         if not math.isfinite(force):
             raise ContactDivergence(f"non-finite contact force at push {s / MM:.4f} mm")
         self._history.append((s, force))
+        self._push_history.append((s, float(vector @ self.push)))
         return force
 
     # ---------------------------------------------------------------- outputs
@@ -671,7 +681,7 @@ class ContactSolver:
         st = self.settings
         t0 = time.perf_counter()
         self._reset_counters()
-        if st.force_control == "bordered" and self._force_is_conjugate():
+        if st.force_control == "bordered":
             try:
                 start = self._coarse_start(target) if not self._history else None
                 return self._solve_force_bordered(target, t0, start)
@@ -743,38 +753,71 @@ class ContactSolver:
         return result.push_distance, interpolated.vec.FV().NumPy().copy(), result.newton_iterations
 
     def _solve_force_bordered(self, target: float, t0: float, start: tuple[float, np.ndarray, int] | None = None) -> ContactResult:
-        """Force control by the bordered Newton (s an unknown, see :meth:`_newton`), started from
-        ``start`` (a coarser solve's state, :meth:`_coarse_start`), else from the converged state
-        whose force is nearest the target (s scaled by Hertz, u by s) or, for the first solve,
-        from u = 0 at the Hertz push :meth:`hertz_push`."""
-        known = [(abs(math.log(f / target)), s_k) for s_k, f in self._history if f > 0]
+        """Force control by the bordered Newton (s an unknown, see :meth:`_newton`).
+
+        The bordered Newton controls the force along the push, F_push = ∂Π/∂s. When the
+        controlled force is another one F_c (the magnitude of the resultant, or its vertical
+        component under the axis push), the push target is corrected by their ratio,
+        F_push ← F_push · F_target / F_c, and solved again from the last state, until F_c meets
+        the target: the direction of the frictionless resultant barely moves with the
+        indentation, so this converges in two or three warm bordered solves. The first push
+        target assumes a vertical resultant, F_push = F_target |p_z|."""
+        st = self.settings
+        push_target = target if self._force_is_conjugate() else target * abs(self.push[2])
+        presolve_iterations = 0 if start is None else start[2]
+        for _ in range(st.max_force_iterations):
+            try:
+                self._bordered_newton(push_target, start)
+            except ContactDivergence as error:
+                if start is not None or self._push_history:
+                    raise
+                # a cold start from u = 0 can fail at a tilt, where the tissue slides along the tip
+                # while the active set forms: start again from a converged state at the Hertz push
+                self.log.append(f"cold bordered start failed ({error}); from the displacement solve at the Hertz push")
+                self._solve_to(self.hertz_push(target), st.trial_newton_tolerance)
+                self._bordered_newton(push_target, None)
+            start = None
+            force = self._controlled_force(self.force_vector())
+            if abs(force - target) <= st.bordered_force_tolerance * target:
+                return replace(self._result(self._s, t0), presolve_newton_iterations=presolve_iterations)
+            if not force > 0:
+                raise ContactDivergence(f"bordered force control: no contact force ({force:.3e} N)")
+            push_target *= target / force
+        raise ContactDivergence(
+            f"bordered force control: the {st.force_component} force did not reach {target / GRAM_FORCE:.3f} g "
+            f"in {st.max_force_iterations} push-target corrections (last {force / GRAM_FORCE:.4f} g)"
+        )
+
+    def _bordered_newton(self, push_target: float, start: tuple[float, np.ndarray, int] | None) -> None:
+        """One bordered Newton solve to F_push = ``push_target``, started from ``start`` (a coarser
+        solve's state, :meth:`_coarse_start`), else from the converged state whose force along
+        the push is nearest the target (s scaled by Hertz, u by s) or, for the first solve, from
+        u = 0 at the Hertz push :meth:`hertz_push` of the push force."""
+        known = [(abs(math.log(f / push_target)), s_k) for s_k, f in self._push_history if f > 0]
         states = dict(self._states)
-        presolve_iterations = 0
         if start is not None:
-            s, guess, presolve_iterations = start
+            s, guess, _ = start
         elif known:
             s_k = min(known)[1]
-            f_k = dict(self._history)[s_k]
-            s = s_k * (target / f_k) ** (2.0 / 3.0)
+            f_k = dict(self._push_history)[s_k]
+            s = s_k * (push_target / f_k) ** (2.0 / 3.0)
             guess = states[s_k] * (s / s_k) if s_k in states else np.zeros(len(self.u.vec))
         else:
-            s = self.hertz_push(target)
+            s = self.hertz_push(push_target)
             guess = np.zeros(len(self.u.vec))
         self.u.vec.FV().NumPy()[:] = guess
         self._s = s
         self._place(s)
         if not math.isfinite(self._energy(self.u.vec)):
             self.u.vec.FV().NumPy()[:] = 0.0
-        self.newton_iterations += self._newton(force_target=target)
+        self.newton_iterations += self._newton(force_target=push_target)
         s = self._s
         self.load_steps += 1
         self.log.append(f"converged (force control, bordered) at push {s / MM:.5f} mm")
         self._states.append((s, self.u.vec.FV().NumPy().copy()))
-        force = self._controlled_force(self.force_vector())
-        self._history.append((s, force))
-        if not abs(force - target) <= self.settings.force_tolerance * target:
-            raise ContactDivergence(f"bordered force control converged to {force / GRAM_FORCE:.4f} g, not {target / GRAM_FORCE:.4f} g")
-        return replace(self._result(s, t0), presolve_newton_iterations=presolve_iterations)
+        vector = self.force_vector()
+        self._history.append((s, self._controlled_force(vector)))
+        self._push_history.append((s, float(vector @ self.push)))
 
     def _next_push(self, points, lo, hi, target: float) -> float:
         """Secant on F^{2/3}(s) through the last two solves (or through the origin), clamped to the

@@ -140,16 +140,19 @@ class ElectroThermal:
             mesh, order, driven=names.ELECTRODE_TOP, ground=names.BOARD_BOTTOM,
             robin="|".join(names.ROBIN_BOUNDARIES), external_resistance=scenario.electrical.si("external_resistance_ohm_m2"),
         )
-        dirichlet = "|".join((*names.BODY_TEMPERATURE_BOUNDARIES, names.IRRIGATION_INLET))
-        self.heat = HeatSolver(
-            mesh, order, dirichlet, piecewise("heat_capacity"), piecewise("thermal_conductivity"),
-            None if self.advecting is None else self.advecting.field, shock_capturing=scenario.thermal.shock_capturing,
-            advected_region="|".join(names.FLUID),
-        )
         thermal = scenario.thermal
-        self.boundary_temperature = mesh.BoundaryCF(
-            {names.IRRIGATION_INLET: thermal.saline_temperature_c}, default=thermal.body_temperature_c
+        # the saline brings its temperature in with it, weakly, where and while it flows in
+        # (bioheat module doc): no Dirichlet face on the channel inlet, whose rim is electrode metal
+        inflow = None
+        if self.advecting is not None:
+            saline_heat_capacity = laws[names.IRRIGATION].heat_capacity(ng.CF(thermal.saline_temperature_c))
+            inflow = (names.IRRIGATION_INLET, saline_heat_capacity * self.advecting.inlet_speed, thermal.saline_temperature_c)
+        self.heat = HeatSolver(
+            mesh, order, "|".join(names.BODY_TEMPERATURE_BOUNDARIES), piecewise("heat_capacity"), piecewise("thermal_conductivity"),
+            None if self.advecting is None else self.advecting.field, shock_capturing=thermal.shock_capturing,
+            advected_region="|".join(names.FLUID), inflow=inflow,
         )
+        self.boundary_temperature = ng.CF(thermal.body_temperature_c)
         self.tissue = TissueTopology.from_mesh(mesh, reference_points)
         self._region_vertices = {names.TISSUE: self.tissue.vertices, names.BLOOD: region_vertices(mesh, names.BLOOD)}
         self._thermistor_volume = ng.Integrate(1, mesh, definedon=mesh.Materials(names.THERMISTOR))

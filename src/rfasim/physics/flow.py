@@ -102,6 +102,7 @@ class FlowField:
     velocity_h1: ng.GridFunction  # P1 momentum solution (for VTK)
     pressure: ng.GridFunction  # kinematic pressure p/ρ [m²/s²] (times ρ for Pa)
     irrigation_ml_min: float
+    inlet_speed: ng.GridFunction  # |w·n| of the saline entering the channel [m/s] (inlet_normal_speed)
     diagnostics: dict[str, float] = field(default_factory=dict)
 
 
@@ -664,6 +665,23 @@ def irrigation_profile(scenario: Scenario, tip_centre, axis, rate_m3_s: float) -
     return -peak * ng.IfPos(radius**2 - r2, 1 - r2 / radius**2, 0.0) * a
 
 
+def inlet_speed_space(mesh: ng.Mesh) -> ng.FESpace:
+    """P1 on the channel inlet only: the space of :func:`inlet_normal_speed`."""
+    return ng.H1(mesh, order=1, definedon=mesh.Boundaries(names.IRRIGATION_INLET))
+
+
+def inlet_normal_speed(mesh: ng.Mesh, profile: ng.CoefficientFunction, rate_m3_s: float) -> ng.GridFunction:
+    """|w·n| [m/s] of the saline entering through the channel inlet: the profile interpolated on
+    the inlet disc and scaled so that its integral is ``rate_m3_s`` exactly (the interpolant of
+    the parabola on a disc of a few elements misses part of the flux); zero without irrigation."""
+    speed = ng.GridFunction(inlet_speed_space(mesh), "inlet_speed")
+    if rate_m3_s > 0:
+        inlet = mesh.Boundaries(names.IRRIGATION_INLET)
+        speed.Set(ng.Norm(profile), ng.BND, definedon=inlet)
+        speed.vec.data *= rate_m3_s / ng.Integrate(speed, mesh, ng.BND, definedon=inlet)
+    return speed
+
+
 def catheter_reynolds(scenario: Scenario) -> float:
     f = scenario.flow
     return f.density * f.blood_velocity_m_s * scenario.catheter.si("diameter_mm") / f.dynamic_viscosity
@@ -766,7 +784,7 @@ class IrrigationFlow:
         velocity_h1.vec.data = ns.state.components[0].vec
         pressure = ng.GridFunction(ns.space.components[1], "pressure")
         pressure.vec.data = ns.state.components[1].vec
-        field = FlowField(velocity, velocity_h1, pressure, irrigation_ml_min)
+        field = FlowField(velocity, velocity_h1, pressure, irrigation_ml_min, inlet_normal_speed(mesh, profile, rate))
         field.diagnostics = {
             **{k: float(v) for k, v in info.items()},
             **flux_diagnostics(mesh, velocity, self.tip, self.axis),
@@ -916,9 +934,13 @@ class AdvectingVelocity:
 
     def __init__(self, mesh: ng.Mesh):
         self.field = ng.GridFunction(ng.HDiv(mesh, order=0, RT=True, definedon=FLUID), "velocity")
+        #: the normal speed of the saline entering the channel (for the heat solver's inflow condition)
+        self.inlet_speed = ng.GridFunction(inlet_speed_space(mesh), "inlet_speed")
 
     def assign(self, flow: FlowField | None) -> None:
         if flow is None:
             self.field.vec[:] = 0.0
+            self.inlet_speed.vec[:] = 0.0
         else:
             self.field.vec.data = flow.velocity.vec
+            self.inlet_speed.vec.data = flow.inlet_speed.vec
