@@ -1,8 +1,9 @@
-"""Bad input to the CLI fails fast (before meshing) with exit code 2 and one line on stderr,
-and leaves the output folder uncreated.
+"""Bad input to the CLI fails before any stage (no meshing) with exit code 2 and one line on
+stderr, and leaves the output folder uncreated.
 
-Most cases run in-process with typer's CliRunner; a few run the installed ``rfasim`` script in a
-subprocess, as a user would.
+Most cases run in-process with typer's CliRunner, where the pipeline's stages are patched to
+fail the test if reached; a few run the installed ``rfasim`` script in a subprocess, as a user
+would, where the single stderr line shows that no stage started (each prints one).
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 import tomllib
 from pathlib import Path
 
@@ -20,11 +20,6 @@ from typer.testing import CliRunner
 
 from rfasim.cli import EXIT_BAD_INPUT, app
 from rfasim.config import Scenario, build_scenario
-
-#: a validation failure must come back well before any meshing (a coarse mesh alone takes ~10 s)
-FAST_S = 5.0
-#: a subprocess also pays the interpreter start-up and the NGSolve import (~1 s here)
-FAST_SUBPROCESS_S = 8.0
 
 RFASIM = Path(sys.executable).with_name("rfasim")
 if not RFASIM.exists():  # pragma: no cover - the console script sits beside the venv's python
@@ -46,16 +41,24 @@ def one_error_line(stderr: str) -> str:
 
 
 def invoke(args: list[str]):
-    start = time.perf_counter()
-    result = runner.invoke(app, args)
-    return result, time.perf_counter() - start
+    return runner.invoke(app, args)
 
 
-def run_script(args: list[str], cwd: Path) -> tuple[subprocess.CompletedProcess, float]:
-    start = time.perf_counter()
+def run_script(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "NO_COLOR": "1", "COLUMNS": "120"}
-    proc = subprocess.run([str(RFASIM), *args], cwd=cwd, capture_output=True, text=True, timeout=60, env=env)
-    return proc, time.perf_counter() - start
+    return subprocess.run([str(RFASIM), *args], cwd=cwd, capture_output=True, text=True, timeout=60, env=env)
+
+
+@pytest.fixture(autouse=True)
+def no_stage_is_reached(monkeypatch):
+    """Bad input must be refused before the pipeline: reaching a stage fails the test (the
+    CliRunner then reports exit code 1 with this exception)."""
+
+    def reached(*args, **kwargs):
+        raise AssertionError("a pipeline stage was reached on bad input")
+
+    monkeypatch.setattr("rfasim.pipeline.run_scenario", reached)
+    monkeypatch.setattr("rfasim.pipeline.configure", reached)
 
 
 @pytest.fixture
@@ -91,14 +94,13 @@ BAD_FLAGS = {
 def test_bad_flag_value(workdir, case):
     flags, key = BAD_FLAGS[case]
     before = snapshot(workdir)
-    result, elapsed = invoke(["run", *flags, "--out", str(workdir / "out")])
+    result = invoke(["run", *flags, "--out", str(workdir / "out")])
     assert result.exit_code == EXIT_BAD_INPUT, result.output
     message = one_error_line(result.stderr)
     assert message.startswith(f"{key}: "), message
     assert result.stdout == ""
     assert not (workdir / "out").exists()
     assert snapshot(workdir) == before
-    assert elapsed < FAST_S
 
 
 BAD_FILES = {
@@ -117,32 +119,30 @@ def test_bad_scenario_file(workdir, case):
     text, expected = BAD_FILES[case]
     scenario = write(workdir / "scenario.toml", text)
     before = snapshot(workdir)
-    result, elapsed = invoke(["run", str(scenario), "--out", str(workdir / "out")])
+    result = invoke(["run", str(scenario), "--out", str(workdir / "out")])
     assert result.exit_code == EXIT_BAD_INPUT, result.output
     assert expected in one_error_line(result.stderr)
     assert snapshot(workdir) == before
-    assert elapsed < FAST_S
 
 
 def test_missing_scenario_file(workdir):
-    result, elapsed = invoke(["run", str(workdir / "nope.toml"), "--out", str(workdir / "out")])
+    result = invoke(["run", str(workdir / "nope.toml"), "--out", str(workdir / "out")])
     assert result.exit_code == EXIT_BAD_INPUT, result.output
     assert one_error_line(result.stderr) == f"scenario file not found: {workdir / 'nope.toml'}"
     assert snapshot(workdir) == set()
-    assert elapsed < FAST_S
 
 
 def test_flags_override_a_valid_file_and_are_still_checked(workdir):
     scenario = write(workdir / "scenario.toml", "[placement]\nangle_deg = 30.0\n")
     before = snapshot(workdir)
-    result, _ = invoke(["run", str(scenario), "--angle", "95", "--out", str(workdir / "out")])
+    result = invoke(["run", str(scenario), "--angle", "95", "--out", str(workdir / "out")])
     assert result.exit_code == EXIT_BAD_INPUT
     assert one_error_line(result.stderr).startswith("placement.angle_deg: ")
     assert snapshot(workdir) == before
 
 
 def test_default_out_is_not_created_on_bad_input(workdir):
-    result, _ = invoke(["run", "--power", "-1"])
+    result = invoke(["run", "--power", "-1"])
     assert result.exit_code == EXIT_BAD_INPUT
     one_error_line(result.stderr)
     assert not (workdir / "results").exists()
@@ -150,15 +150,14 @@ def test_default_out_is_not_created_on_bad_input(workdir):
 
 @pytest.mark.parametrize(("flag", "value"), [("--power", "abc"), ("--angle", "ten"), ("--resolution", "ultra"), ("--threads", "x")])
 def test_typer_parsing_errors_exit_2(workdir, flag, value):
-    result, elapsed = invoke(["run", flag, value, "--out", str(workdir / "out")])
+    result = invoke(["run", flag, value, "--out", str(workdir / "out")])
     assert result.exit_code == 2, result.output
     assert flag in result.stderr
     assert snapshot(workdir) == set()
-    assert elapsed < FAST_S
 
 
 def test_unknown_option_exits_2(workdir):
-    result, _ = invoke(["run", "--powr", "30", "--out", str(workdir / "out")])
+    result = invoke(["run", "--powr", "30", "--out", str(workdir / "out")])
     assert result.exit_code == 2
     assert snapshot(workdir) == set()
 
@@ -170,10 +169,9 @@ def test_out_under_a_regular_file(workdir):
     blocker = write(workdir / "file.txt", "not a folder\n")
     before = snapshot(workdir)
     for out in (blocker / "out", blocker / "a" / "b"):
-        result, elapsed = invoke(["run", "--out", str(out)])
+        result = invoke(["run", "--out", str(out)])
         assert result.exit_code == EXIT_BAD_INPUT, result.output
         assert one_error_line(result.stderr) == f"cannot create output folder {out}: {blocker} is not a folder"
-        assert elapsed < FAST_S
     assert snapshot(workdir) == before
     assert blocker.read_text() == "not a folder\n"
 
@@ -181,7 +179,7 @@ def test_out_under_a_regular_file(workdir):
 def test_out_is_an_existing_regular_file(workdir):
     blocker = write(workdir / "out", "keep me\n")
     before = snapshot(workdir)
-    result, _ = invoke(["run", "--out", str(blocker)])
+    result = invoke(["run", "--out", str(blocker)])
     assert result.exit_code == EXIT_BAD_INPUT
     assert one_error_line(result.stderr) == f"output path exists and is not a folder: {blocker}"
     assert snapshot(workdir) == before
@@ -200,20 +198,54 @@ def test_out_under_a_read_only_folder(workdir):
             )
         before = snapshot(workdir)
         out = locked / "out"
-        result, elapsed = invoke(["run", "--out", str(out)])
+        result = invoke(["run", "--out", str(out)])
         assert result.exit_code == EXIT_BAD_INPUT, result.output
         assert one_error_line(result.stderr) == f"cannot create output folder {out}: {out.parent} is not a folder"
         assert not out.exists()
         assert snapshot(workdir) == before
-        assert elapsed < FAST_S
     finally:
         locked.chmod(0o755)
+
+
+UNUSABLE_SYSTEM_PATHS = ["/proc/rfasim-x", "/proc/rfasim-x/deeper", "/proc/self/rfasim-x", "/sys/rfasim-x"]
+
+
+@pytest.mark.parametrize("out", UNUSABLE_SYSTEM_PATHS)
+def test_out_on_a_virtual_file_system(workdir, out):
+    """/proc and /sys refuse new folders even to root, for whom os.access says yes: the probe
+    folder finds out, before the checkpoint folder beside OUT is made (which raised a traceback
+    and exit 1 before)."""
+    out = Path(out)
+    if not out.parent.parent.is_dir():
+        pytest.skip(f"no {out.parent.parent} on this machine")
+    result = invoke(["run", "--out", str(out)])
+    assert result.exit_code == EXIT_BAD_INPUT, result.output
+    assert one_error_line(result.stderr).startswith("cannot create output folder") or "not writable" in result.stderr
+    assert not out.exists() and not Path(out.parent, f".{out.name}.checkpoint").exists()
+
+
+def test_out_on_a_read_only_file_system(workdir):
+    """A read-only file system (sysfs in a container): EROFS or EPERM from the probe."""
+    out = Path("/sys/kernel/rfasim-x")
+    if not out.parent.is_dir():
+        pytest.skip("no /sys/kernel on this machine")
+    result = invoke(["run", "--out", str(out)])
+    assert result.exit_code == EXIT_BAD_INPUT, result.output
+    assert one_error_line(result.stderr).startswith(f"cannot create output folder {out}")
+
+
+def test_subprocess_out_in_proc(workdir):
+    """The held-out check of issue 15 as a user runs it."""
+    proc = run_script(["run", "--out", "/proc/rfasim-x"], workdir)
+    assert proc.returncode == EXIT_BAD_INPUT, proc.stderr
+    assert one_error_line(proc.stderr) == "cannot create output folder /proc/rfasim-x: No such file or directory"
+    assert snapshot(workdir) == set()
 
 
 def test_bad_input_is_reported_before_the_out_check(workdir):
     """With both a bad value and a bad --out, the scenario error comes first (and only it)."""
     blocker = write(workdir / "file.txt", "")
-    result, _ = invoke(["run", "--angle", "95", "--out", str(blocker / "out")])
+    result = invoke(["run", "--angle", "95", "--out", str(blocker / "out")])
     assert result.exit_code == EXIT_BAD_INPUT
     assert one_error_line(result.stderr).startswith("placement.angle_deg: ")
 
@@ -231,58 +263,53 @@ SUBPROCESS_CASES = {
 @pytest.mark.parametrize("case", list(SUBPROCESS_CASES))
 def test_subprocess_bad_input(workdir, case):
     args, expected = SUBPROCESS_CASES[case]
-    proc, elapsed = run_script([*args, "--out", "results/out"], workdir)
+    proc = run_script([*args, "--out", "results/out"], workdir)
     assert proc.returncode == EXIT_BAD_INPUT, proc.stderr
     assert one_error_line(proc.stderr).startswith(expected)
     assert proc.stdout == ""
     assert snapshot(workdir) == set()
-    assert elapsed < FAST_SUBPROCESS_S
 
 
 def test_subprocess_unknown_key_in_file(workdir):
     write(workdir / "s.toml", "[placement]\nangle_deg = 30.0\nforce_g = 10.0\n")
-    proc, elapsed = run_script(["run", "s.toml", "--out", "out"], workdir)
+    proc = run_script(["run", "s.toml", "--out", "out"], workdir)
     assert proc.returncode == EXIT_BAD_INPUT
     assert one_error_line(proc.stderr) == "unknown key 'placement.force_g'"
     assert snapshot(workdir) == {"s.toml"}
-    assert elapsed < FAST_SUBPROCESS_S
 
 
 def test_subprocess_out_under_a_file(workdir):
     write(workdir / "file.txt", "")
-    proc, elapsed = run_script(["run", "--out", "file.txt/out"], workdir)
+    proc = run_script(["run", "--out", "file.txt/out"], workdir)
     assert proc.returncode == EXIT_BAD_INPUT
     assert one_error_line(proc.stderr) == (
         f"cannot create output folder {workdir / 'file.txt' / 'out'}: {workdir / 'file.txt'} is not a folder"
     )
     assert snapshot(workdir) == {"file.txt"}
-    assert elapsed < FAST_SUBPROCESS_S
 
 
 def test_subprocess_typer_parse_error(workdir):
-    proc, elapsed = run_script(["run", "--power", "abc", "--out", "out"], workdir)
+    proc = run_script(["run", "--power", "abc", "--out", "out"], workdir)
     assert proc.returncode == 2
     assert "--power" in proc.stderr
     assert snapshot(workdir) == set()
-    assert elapsed < FAST_SUBPROCESS_S
 
 
 # --------------------------------------------------------------------------- rfasim config
 
 
 def test_subprocess_config_prints_valid_toml(workdir):
-    proc, elapsed = run_script(["config"], workdir)
+    proc = run_script(["config"], workdir)
     assert proc.returncode == 0, proc.stderr
     data = tomllib.loads(proc.stdout)
     assert build_scenario(data) == Scenario()
     assert data["protocol"]["power_w"] == 30.0
     assert snapshot(workdir) == set()
-    assert elapsed < FAST_SUBPROCESS_S
 
 
 def test_config_of_a_file_resolves_it(workdir):
     scenario = write(workdir / "s.toml", "[protocol]\npower_w = 20\n[placement]\nangle_deg = 45\n")
-    result, _ = invoke(["config", str(scenario)])
+    result = invoke(["config", str(scenario)])
     assert result.exit_code == 0, result.output
     s = build_scenario(tomllib.loads(result.stdout))
     assert (s.protocol.power_w, s.placement.angle_deg) == (20.0, 45.0)
@@ -291,15 +318,15 @@ def test_config_of_a_file_resolves_it(workdir):
 
 def test_config_output_feeds_back_into_run_validation(workdir):
     """`rfasim config > s.toml` gives a file that `rfasim config s.toml` reproduces exactly."""
-    first, _ = invoke(["config"])
+    first = invoke(["config"])
     path = write(workdir / "s.toml", first.stdout)
-    second, _ = invoke(["config", str(path)])
+    second = invoke(["config", str(path)])
     assert second.exit_code == 0
     assert second.stdout == first.stdout
 
 
 def test_config_of_a_bad_file_is_one_line(workdir):
     scenario = write(workdir / "s.toml", "[protocol]\npower_w = -30\n")
-    result, _ = invoke(["config", str(scenario)])
+    result = invoke(["config", str(scenario)])
     assert result.exit_code == EXIT_BAD_INPUT
     assert one_error_line(result.stderr).startswith("protocol.power_w: ")

@@ -89,8 +89,12 @@ def run(
         fail(str(error))
     if resume is None:
         shutil.rmtree(restart, ignore_errors=True)
-        restart.mkdir(parents=True)
-        (restart / "config.json").write_text(scenario_to_json(scenario))
+        try:
+            restart.mkdir(parents=True)
+            (restart / "config.json").write_text(scenario_to_json(scenario))
+        except OSError as error:
+            shutil.rmtree(restart, ignore_errors=True)
+            fail(f"cannot write the checkpoint folder {restart}: {error.strerror or error}")
     from rfasim.pipeline import STAGE_FAILURES, run_scenario
     from rfasim.report.summary import human_summary
     from rfasim.report.writer import write_run

@@ -43,6 +43,12 @@ def check_writable(out: Path) -> None:
         raise OutputError(f"output folder is not writable: {out}")
     if out.exists() and not os.access(out, os.W_OK | os.X_OK):
         raise OutputError(f"output folder is not writable: {out}")
+    # permissions do not tell everything (a read-only or virtual file system, or root, for whom
+    # os.access says yes): create and remove a probe folder where the first new folder would go
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".rfasim-probe-", dir=ancestor))
+    except OSError as error:
+        raise OutputError(f"cannot create output folder {out}: {error.strerror or error}") from None
 
 
 def _write_contents(run: RunResult, folder: Path) -> dict:
