@@ -53,8 +53,11 @@ def test_opposite_tilts_give_mirror_image_lesions(runs):
     plus, minus = runs[(30.0, "downstream")], runs[(30.0, "upstream")]
     for kind in ("damage", "isotherm"):
         a, b = getattr(plus[3], kind), getattr(minus[3], kind)
-        for metric in ("depth", "width", "volume", "surface_width", "surface_length"):
-            assert getattr(a, metric) == pytest.approx(getattr(b, metric), rel=0.05, abs=1e-5), (kind, metric)
+        # in mm and mm³, so that the floor for a vanishing metric (surface width) is 0.01 of the
+        # unit: in SI (abs 1e-5) any two volumes of ~1e-8 m³ would pass
+        for metric, to_user in (("depth", 1e3), ("width", 1e3), ("volume", 1e9), ("surface_width", 1e3), ("surface_length", 1e3)):
+            assert to_user * getattr(a, metric) == pytest.approx(to_user * getattr(b, metric), rel=0.05, abs=0.01), (kind, metric)
+        assert a.volume > 0
     low_plus, high_plus = x_extent(*plus[:3])
     low_minus, high_minus = x_extent(*minus[:3])
     assert low_plus == pytest.approx(-high_minus, rel=0.05)
