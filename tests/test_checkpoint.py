@@ -50,6 +50,14 @@ def test_store_round_trip_and_mesh_check(tmp_path):
         CheckpointStore(tmp_path, 1.0, [5.0, 2.0, 1.0, 3.5]).load()
 
 
+def test_a_checkpoint_of_other_source_code_is_refused(tmp_path, monkeypatch):
+    state = LoopState(steps_done=1, temperature=np.zeros(2), cell_state=np.ones((1, 3)), peak_tissue_temperature=np.zeros(1))
+    CheckpointStore(tmp_path, 1.0, [1.0]).save(state, 1.0)
+    monkeypatch.setattr("rfasim.physics.checkpoint.source_fingerprint", lambda: "the solver changed")
+    with pytest.raises(ValueError, match="another version of the rfasim source"):
+        CheckpointStore(tmp_path, 1.0, [1.0]).load()
+
+
 def run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([RFASIM, "run", *args], capture_output=True, text=True, timeout=600)
 

@@ -180,20 +180,36 @@ def test_killed_worker_loses_and_recomputes_no_finished_case(killed_study):
     assert len(ok) == 2 and all(is_complete(case_folder(out, r["key"]), case_folder(out, r["key"]).joinpath("config.json").read_text()) for r in ok)
 
 
-def test_rerun_recomputes_nothing(killed_study):
+def test_rerun_recomputes_nothing(killed_study, monkeypatch):
     """The same cases (grid without the failing one) again: no cluster, no simulation, no file touched."""
     folder, out = killed_study["folder"], killed_study["out"]
     path = study_file(folder, "[30, 0]", "rerun.toml")
     cases_before = snapshot(out / "cases")
-    start = time.perf_counter()
+
+    def no_cluster(*args, **kwargs):
+        raise AssertionError("a cluster was started although every case is cached")
+
+    monkeypatch.setattr("rfasim.study.dask_client", no_cluster)
     result = runner.invoke(app, ["study", str(path), "--out", str(out)])
-    elapsed = time.perf_counter() - start
     assert result.exit_code == 0, result.output
     assert "0 computed, 2 reused, 0 failed" in result.stdout
     assert snapshot(out / "cases") == cases_before
     assert [r["angle_deg"] for r in json.loads((out / "results.json").read_text())["rows"]] == [30.0, 0.0]
     assert all(r["computed"] is False for r in json.loads((out / "results.json").read_text())["rows"])
-    assert elapsed < 20
+
+
+def test_rerun_after_a_source_change_recomputes_every_case(killed_study, monkeypatch):
+    """The case key includes the source fingerprint: other code, other keys, every case again."""
+    folder, out = killed_study["folder"], killed_study["out"]
+    path = study_file(folder, "[30, 0]", "rerun.toml")
+    before = {c.key for c in load_study(path).cases}
+    monkeypatch.setattr("rfasim.study.source_fingerprint", lambda: "the solver changed")
+    changed = load_study(path)
+    assert before.isdisjoint(c.key for c in changed.cases)
+    result = runner.invoke(app, ["study", str(path), "--workers", "2", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "2 computed, 0 reused, 0 failed" in result.stdout
+    assert all(is_complete(case_folder(out, c.key), c.scenario_json) for c in changed.cases)
 
 
 def test_case_key_is_the_resolved_config(killed_study):

@@ -13,7 +13,7 @@ A study file is TOML::
 Every case (one force, one angle) is the base scenario with those two placement values and
 runs through :func:`rfasim.pipeline.run_scenario` and :func:`rfasim.report.writer.write_run` in
 a dask task. A finished case lives in ``OUT/cases/<key>/`` where ``key`` is derived from the
-sha256 of its resolved config (:func:`case_key`); the folder appears atomically and complete, so
+sha256 of its resolved config and of the package source (:func:`case_key`); the folder appears atomically and complete, so
 a rerun (or a task rescheduled after its worker died) reuses it instead of recomputing. A case
 that raises is reported in the results and does not stop the others.
 
@@ -48,6 +48,7 @@ from rfasim.atomic import atomic_write, write_text
 from rfasim.cli_support import Resolution, fail
 from rfasim.config import ConfigError, Scenario, build_scenario, scenario_to_json
 from rfasim.config.loader import first_error_line, merge_tables, read_toml
+from rfasim.provenance import source_fingerprint
 
 #: dask event topic on which running cases report their progress
 PROGRESS_TOPIC = "rfasim-study-progress"
@@ -134,9 +135,12 @@ class Study:
     tilt_direction: str
 
 
-def case_key(scenario: Scenario) -> str:
-    """The case folder name: the first hex digits of the sha256 of the resolved config JSON."""
-    return hashlib.sha256(scenario_to_json(scenario).encode()).hexdigest()[:KEY_LENGTH]
+def case_key(scenario: Scenario, source: str | None = None) -> str:
+    """The case folder name: the first hex digits of the sha256 of the resolved config JSON and
+    of the source that computes it (``source``, default :func:`rfasim.provenance.source_fingerprint`),
+    so that a rerun after a change of the code recomputes every case instead of reusing them."""
+    text = scenario_to_json(scenario) + "\n" + (source_fingerprint() if source is None else source)
+    return hashlib.sha256(text.encode()).hexdigest()[:KEY_LENGTH]
 
 
 def study_from_data(data: dict[str, Any], resolution: str | None = None) -> Study:

@@ -3,7 +3,8 @@
 A checkpoint is one ``.npz`` (arrays) with a JSON member (scalars, time series), written to a
 temporary name and renamed, so a kill at any moment leaves the previous checkpoint intact.
 The mesh is not stored: it is rebuilt from the resolved scenario (netgen is deterministic for the
-same input) and checked against the fingerprint saved here.
+same input) and checked against the fingerprint saved here; a checkpoint written by other source
+code (:func:`rfasim.provenance.source_fingerprint`) is refused.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from rfasim.provenance import source_fingerprint
 
 
 @dataclass
@@ -63,6 +66,7 @@ class CheckpointStore:
         arrays = {name: getattr(state, name) for name in self.ARRAYS if getattr(state, name) is not None}
         scalars = {k: v for k, v in vars(state).items() if k not in self.ARRAYS}
         scalars["fingerprint"] = self.fingerprint
+        scalars["source"] = source_fingerprint()
         temporary = self.folder / f".{self.FILE}.tmp.npz"
         np.savez(temporary, meta=np.array(json.dumps(scalars)), **arrays)
         os.replace(temporary, self.path)
@@ -73,6 +77,8 @@ class CheckpointStore:
             scalars = json.loads(str(data["meta"]))
             arrays = {name: data[name].copy() for name in self.ARRAYS if name in data.files}
         saved = scalars.pop("fingerprint")
+        if scalars.pop("source", None) != source_fingerprint():
+            raise ValueError(f"{self.path}: written by another version of the rfasim source; cannot resume")
         if not np.allclose(saved, self.fingerprint, rtol=1e-12, atol=0):
             raise ValueError(f"{self.path}: the rebuilt mesh differs from the checkpoint's; cannot resume")
         state = LoopState(**scalars, **arrays)
