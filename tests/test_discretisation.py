@@ -6,7 +6,8 @@ import pytest
 
 from rfasim.config import build_scenario
 from rfasim.physics.electrothermal import protocol_steps
-from rfasim.verification.discretisation import richardson, with_time_steps
+from rfasim.verification.checks import Check
+from rfasim.verification.discretisation import grid_convergence_index, richardson, with_time_steps
 
 
 def test_richardson_recovers_order_and_error_of_a_quadratic_sequence():
@@ -33,6 +34,38 @@ def test_richardson_without_convergence_has_no_order_and_falls_back_to_the_fines
     assert math.isnan(estimate.order)
     assert estimate.extrapolated == levels[2]
     assert estimate.middle_error == pytest.approx(abs(levels[1] - levels[2]), rel=1e-12)
+
+
+def test_gci_of_a_quadratic_sequence_by_hand():
+    # q(h) = 2 + 3h² at h = 1, 1/2, 1/4 (formal order 2): error estimate at h = 1/2 is 0.75,
+    # GCI = 1.25 · 0.75 / 2.75
+    convergence = grid_convergence_index(5.0, 2.75, 2.1875, ratio=2.0, formal_order=2.0)
+    assert convergence.gci == pytest.approx(1.25 * 0.75 / 2.75, rel=1e-12)
+    assert convergence.reason == ""
+
+
+@pytest.mark.parametrize(("levels", "formal", "reason"), [
+    ((1.0, 1.2, 1.1), 1.0, "not monotonically convergent"),  # oscillating
+    ((1.0, 1.1, 1.3), 1.0, "not monotonically convergent"),  # diverging
+    ((1.0, 1.1, 1.1), 1.0, "not monotonically convergent"),  # stalled
+    ((1.0, 1.0 + 1 / 32, 1.0 + 1 / 32 + 1 / 1024), 1.0, "observed order 5.00 outside [0.5, 2]"),  # far above first order
+    ((1.0, 1.1, 1.19), 2.0, "outside [1, 4]"),  # order 0.15: far below second order
+])
+def test_gci_refuses_a_triple_it_cannot_trust(levels, formal, reason):
+    """Such triples passed before: the extrapolation fell back to the finest level, or took an
+    observed order of 5 at face value (the triple's last step is 0.1 %)."""
+    convergence = grid_convergence_index(*levels, ratio=2.0, formal_order=formal)
+    assert math.isnan(convergence.gci)
+    assert reason in convergence.reason
+    assert not Check("s", "q", convergence.gci, 0.0, 0.02, "at most").passed
+
+
+def test_gci_check_passes_within_and_fails_beyond_the_tolerance():
+    # q(h) = 1 + 0.01 h at h = 4, 2, 1: error at h = 2 is 0.02 → GCI = 1.25 · 0.02 / 1.02 = 2.45 %
+    convergence = grid_convergence_index(1.04, 1.02, 1.01, ratio=2.0, formal_order=1.0)
+    assert convergence.gci == pytest.approx(1.25 * 0.02 / 1.02, rel=1e-9)
+    assert not Check("s", "q", convergence.gci, 0.0, 0.02, "at most").passed
+    assert Check("s", "q", convergence.gci, 0.0, 0.025, "at most").passed
 
 
 def test_time_step_scaling_keeps_the_protocol_durations_and_halves_the_steps():

@@ -24,10 +24,12 @@ runner = CliRunner()
 @pytest.mark.parametrize("measured, criterion, passed", [
     (1.8, "at least", True), (1.74, "at least", False), (2.6, "at least", True),
     (1.9, "within", True), (1.7, "within", False), (2.2, "within relative", True), (2.6, "within relative", False),
-    (math.nan, "within", False),
+    (2.2, "at most", True), (2.3, "at most", False), (-5.0, "at most", True),
+    (math.nan, "within", False), (math.nan, "at most", False),
 ])
 def test_check_criteria(measured, criterion, passed):
-    # expected 2, tolerance 0.25: at least ≥ 1.75; within |m − 2| ≤ 0.25; within relative |m − 2| ≤ 0.5
+    # expected 2, tolerance 0.25: at least ≥ 1.75; at most ≤ 2.25; within |m − 2| ≤ 0.25;
+    # within relative |m − 2| ≤ 0.5
     assert Check("s", "q", measured, 2.0, 0.25, criterion).passed is passed
 
 

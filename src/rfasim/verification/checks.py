@@ -1,8 +1,9 @@
 """The verification items of docs/validation.md: each returns measured-versus-expected rows.
 
 Criteria: "at least" passes when measured ≥ expected − tolerance (convergence rates, which may
-exceed the theoretical order); "within" when |measured − expected| ≤ tolerance; "within
-relative" when |measured − expected| ≤ tolerance · |expected|.
+exceed the theoretical order); "at most" when measured ≤ expected + tolerance (an error band);
+"within" when |measured − expected| ≤ tolerance; "within relative" when
+|measured − expected| ≤ tolerance · |expected|. A non-finite measurement never passes.
 """
 
 from __future__ import annotations
@@ -36,6 +37,8 @@ class Check:
             return False
         if self.criterion == "at least":
             return self.measured >= self.expected - self.tolerance
+        if self.criterion == "at most":
+            return self.measured <= self.expected + self.tolerance
         if self.criterion == "within":
             return abs(self.measured - self.expected) <= self.tolerance
         if self.criterion == "within relative":
@@ -255,12 +258,14 @@ DISCRETISATION_TOLERANCE = 0.02
 
 
 def _convergence_checks(levels_of, factors: tuple[float, ...], study: str, describe: Callable, default: str,
-                        source: str) -> list[Check]:
-    """Per case of DISCRETISATION_CASES: D, W, V at the middle (``default``) level against the
-    Richardson extrapolation of the three ``levels_of(scenario, factors)``; the section is
-    ``study``, the case and ``describe(scenario, levels)``."""
+                        source: str, formal_order: float) -> list[Check]:
+    """Per case of DISCRETISATION_CASES: Roache's grid-convergence index of D, W, V at the
+    middle (``default``) level of the three ``levels_of(scenario, factors)``, at most
+    DISCRETISATION_TOLERANCE; none (a failure) for a non-monotone triple or an observed order
+    far from ``formal_order`` (rfasim.verification.discretisation). The section is ``study``,
+    the case and ``describe(scenario, levels)``."""
     from rfasim.config import build_scenario
-    from rfasim.verification.discretisation import LESION_QUANTITIES, richardson
+    from rfasim.verification.discretisation import LESION_QUANTITIES, grid_convergence_index
 
     checks = []
     ratio = factors[0] / factors[1]
@@ -270,13 +275,13 @@ def _convergence_checks(levels_of, factors: tuple[float, ...], study: str, descr
         section = f"{study}, {force:g} g / {angle:g}°, {describe(scenario, levels)}"
         for quantity in LESION_QUANTITIES:
             values = [getattr(level, quantity) for level in levels]
-            estimate = richardson(*values, ratio=ratio)
+            convergence = grid_convergence_index(*values, ratio=ratio, formal_order=formal_order)
             name, unit = quantity.rsplit("_", 1)
             listed = " / ".join(f"{value:.4g}" for value in values)
+            detail = convergence.reason or f"order {convergence.estimate.order:.2f}, extrapolated {convergence.estimate.extrapolated:.4g} {unit.replace('mm3', 'mm³')}"
             checks.append(Check(
-                section, f"{name} at the {default} (levels {listed}; order {estimate.order:.2f})",
-                values[1], estimate.extrapolated, DISCRETISATION_TOLERANCE, "within relative", unit.replace("mm3", "mm³"),
-                source,
+                section, f"{name} GCI at the {default} (levels {listed}; {detail}; formal order {formal_order:g})",
+                convergence.gci, 0.0, DISCRETISATION_TOLERANCE, "at most", "1", source,
             ))
     return checks
 
@@ -285,10 +290,11 @@ def time_step_convergence() -> list[Check]:
     """Time-step convergence of the lesion: D, W, V of 10 g / 0° (the calibration case) and of
     20 g / 60° at the default resolution, with every protocol step scaled by 2, 1 and ½ (RF,
     standby relaxation, the graded relaxation's first and longest step, its growth raised to the
-    same power); the contact, mesh and flow are computed once per case. Richardson extrapolation of
-    the three levels (observed order p, Roache 1998) gives the Δt → 0 value that the default
-    step's value is compared with: it must lie within 2 % of it. Each row's quantity lists the
-    three levels (coarse to fine)."""
+    same power); the contact, mesh and flow are computed once per case. The grid-convergence index of
+    the default step (Roache 1998: safety factor 1.25 on the Richardson error estimate at the
+    observed order p) must be at most 2 %, and exists only for a monotone triple with p within
+    [0.5, 2] (implicit Euler: formal order 1). Each row's quantity lists the three levels
+    (coarse to fine)."""
     from rfasim.verification.discretisation import time_step_levels
 
     def describe(scenario, levels) -> str:
@@ -297,16 +303,17 @@ def time_step_convergence() -> list[Check]:
                 f"{p.time_step_relaxation_s:g} s (relaxation)")
 
     return _convergence_checks(time_step_levels, TIME_STEP_FACTORS, "Time-step convergence", describe, "default Δt",
-                               "Richardson extrapolation Δt → 0")
+                               "grid-convergence index, Roache 1998 (implicit Euler: formal order 1)", formal_order=1.0)
 
 
 def mesh_convergence() -> list[Check]:
     """Mesh convergence of the lesion: D, W, V of 10 g / 0° and 20 g / 60° with every mesh size
     of the default preset (contact patch, electrode, lesion zone, far field) scaled by 1.25, 1
     and 0.8, the whole pipeline rerun per level and R recalibrated at each mesh size on the
-    calibration case (R_sys = 121 Ω at 37 °C, 10 g / 0°; kept for 20 g / 60°). Richardson
-    extrapolation (ratio 1.25) gives the h → 0 value that the default mesh's value must lie
-    within 2 % of. The section lists the levels' element counts."""
+    calibration case (R_sys = 121 Ω at 37 °C, 10 g / 0°; kept for 20 g / 60°). The grid-
+    convergence index of the default mesh (ratio 1.25, Roache's safety factor 1.25) must be at
+    most 2 %, and exists only for a monotone triple with an observed order within [1, 4] (P1
+    temperature: formal order 2). The section lists the levels' element counts."""
     from rfasim.verification.discretisation import mesh_levels
 
     def describe(scenario, levels) -> str:
@@ -314,7 +321,7 @@ def mesh_convergence() -> list[Check]:
         return f"{scenario.mesh.resolution} × {' / '.join(f'{f:g}' for f in MESH_FACTORS)} ({counts} elements)"
 
     return _convergence_checks(mesh_levels, MESH_FACTORS, "Mesh convergence", describe, "default mesh",
-                               "Richardson extrapolation h → 0")
+                               "grid-convergence index, Roache 1998 (P1 temperature: formal order 2)", formal_order=2.0)
 
 
 #: how close the calibration case must come to the published lesion (issue 6 acceptance)
@@ -396,9 +403,11 @@ OPEN_FAILURES: dict[str, str] = {
     "mesh_convergence": "V is not within 2 % at the default mesh (10 g / 0°: 57.2 against 60.1 mm³ at 0.8 h); "
                         "the converged resolution is finer than medium. The 20 g / 60° rows predate commit 0e7792e: "
                         "R was calibrated on that case's own meshes, not on the calibration case's; "
-                        "they are to be rerun (docs/calibration.md)",
+                        "they are to be rerun (docs/calibration.md). The committed rows also predate the force "
+                        "magnitude, the saline inflow condition and the GCI criterion (2026-12-18)",
     "time_step_convergence": "V is ~3 % below its Δt → 0 extrapolation at the default steps (order 0.7), and the 20 g / 60° "
-                             "width has no observed order (docs/calibration.md)",
+                             "width has no observed order (docs/calibration.md). The committed rows predate the force "
+                             "magnitude, the saline inflow condition and the GCI criterion (2026-12-18)",
     "calibration_case": "the published lesion is out of reach at the current defaults (docs/calibration.md)",
     "sensitivity": "κ = 100 kPa moves the lesion by more than 2 % (docs/calibration.md)",
 }

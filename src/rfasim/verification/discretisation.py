@@ -10,6 +10,11 @@ R recalibrated on the calibration case's mesh of that level (10 g / 0°: the pap
 its model and keeps it for every scenario). With three levels refined by a constant ratio r,
 the observed order is p = log(|q₁ − q₂| / |q₂ − q₃|) / log r and the Richardson estimate of the
 error left at the middle level is |q₂ − q₃| · r^p / (r^p − 1) (Roache 1998, §5.4).
+The acceptance is Roache's grid-convergence index of the middle level,
+GCI = F_s |q₂ − q₃| r^p / ((r^p − 1) |q₂|) with the safety factor F_s = 1.25 of a three-level
+study, and only where that estimate can be trusted: the triple converges monotonically
+(0 < (q₂ − q₃)/(q₁ − q₂) < 1) and the observed order lies within a band around the formal order of
+the scheme (Roache 1998, §5.6; ASME V&V 20-2009 §2.4); otherwise there is no GCI and the check fails.
 """
 
 from __future__ import annotations
@@ -124,3 +129,35 @@ def richardson(coarse: float, middle: float, fine: float, ratio: float) -> Richa
     order = math.log(abs(upper / lower)) / math.log(ratio)
     gain = ratio**order
     return Richardson(order, middle, middle - lower * gain / (gain - 1))
+
+
+#: Roache's safety factor of a three-level convergence study (observed order)
+GCI_SAFETY_FACTOR = 1.25
+#: the observed order must lie within these multiples of the formal order for the GCI to count
+ORDER_BAND = (0.5, 2.0)
+
+
+@dataclass(frozen=True)
+class GridConvergence:
+    """Roache's grid-convergence index of the middle of three levels (module docstring)."""
+
+    estimate: Richardson
+    formal_order: float
+    gci: float  # relative error band of the middle level; NaN where it cannot be trusted
+    reason: str  # why there is no GCI ("" where there is one)
+
+
+def grid_convergence_index(coarse: float, middle: float, fine: float, ratio: float, formal_order: float) -> GridConvergence:
+    """GCI of ``middle`` for values on steps h·r², h·r, h of a scheme of order ``formal_order``:
+    F_s |q₂ − q₃| r^p / ((r^p − 1)|q₂|), NaN unless the triple converges monotonically with an
+    observed order p within ORDER_BAND × the formal order."""
+    estimate = richardson(coarse, middle, fine, ratio)
+    low, high = (factor * formal_order for factor in ORDER_BAND)
+    if math.isnan(estimate.order):
+        return GridConvergence(estimate, formal_order, math.nan, "not monotonically convergent")
+    if not low <= estimate.order <= high:
+        return GridConvergence(estimate, formal_order, math.nan,
+                               f"observed order {estimate.order:.2f} outside [{low:g}, {high:g}]")
+    gain = ratio**estimate.order
+    gci = GCI_SAFETY_FACTOR * abs(middle - fine) * gain / ((gain - 1) * abs(middle))
+    return GridConvergence(estimate, formal_order, gci, "")
