@@ -36,7 +36,7 @@ REQUIRED_KEYS = {
     "initial_impedance_ohm", "max_power_error", "wall_time_s",
 }
 FILES = {"summary.json", "config.json", "timeseries.csv", "rf_off.vtu", "final.vtu", "flow.vtu", "contact.vtu",
-         "temperature_lesion.png", "electric_field.png", "timeseries.png", "contact_patch.png"}
+         "temperature_lesion.png", "electric_field.png", "timeseries.png", "contact_patch.png", "energy_ledger.png"}
 #: the default run uses contact mechanics and blood flow; the divergence test needs neither
 PRESCRIBED_STILL = SCENARIO.replace("[flow]\n", '[flow]\nmodel = "still"\n') + '[placement]\nmethod = "prescribed"\n'
 
@@ -87,7 +87,11 @@ def test_timeseries_has_every_step(finished_run):
     out, _ = finished_run
     rows = list(csv.DictReader((out / "timeseries.csv").open()))
     assert [float(r["time_s"]) for r in rows] == pytest.approx([1, 2, 3, 4, 5])
-    assert set(rows[0]) == {"time_s", "power_w", "voltage_v", "current_a", "impedance_ohm", "thermistor_c", "max_tissue_temperature_c", "max_blood_temperature_c"}
+    ledger = {f"power_{region}_w" for region in ("tissue", "blood", "saline", "catheter_and_board", "external")}
+    ledger |= {"heat_source_w", "heat_stored_w", "heat_saline_w", "ledger_imbalance"}
+    ledger |= {f"heat_out_{boundary}_w" for boundary in ("blood_top", "blood_lateral", "tissue_lateral", "board_lateral", "board_bottom")}
+    assert set(rows[0]) == {"time_s", "power_w", "voltage_v", "current_a", "impedance_ohm", "thermistor_c", "max_tissue_temperature_c",
+                            "max_blood_temperature_c"} | ledger
     for row in rows[:3]:
         assert float(row["power_w"]) == pytest.approx(25, rel=1e-3)
     assert float(rows[-1]["power_w"]) == 0
@@ -115,3 +119,23 @@ def test_diverging_solver_exits_nonzero_and_writes_nothing(tmp_path, monkeypatch
     assert "diverged" in result.stderr
     assert not out.exists()
     assert [p.name for p in tmp_path.iterdir()] == ["short.toml"]
+
+
+def test_energy_ledger_balances_at_every_step(finished_run):
+    """Issue 15: the power splits into the regions and the outside to the power constraint, and
+    the heat balances to 1 % at every step, with blood flow, saline and a 30° tilt."""
+    out, _ = finished_run
+    rows = [{k: float(v) if v else math.nan for k, v in row.items()} for row in csv.DictReader((out / "timeseries.csv").open())]
+    for row in rows[:3]:  # RF on
+        split = sum(row[f"power_{region}_w"] for region in ("tissue", "blood", "saline", "catheter_and_board", "external"))
+        assert split == pytest.approx(25.0, rel=1e-3)
+        assert row["heat_source_w"] == pytest.approx(25.0 - row["power_external_w"], rel=1e-3)
+        assert 0 < row["power_tissue_w"] < row["heat_source_w"]
+        # the saline's cold against body temperature: ρcQ(T_b − T_in) at 17 mL/min
+        assert row["heat_saline_w"] == pytest.approx(1020 * 3454 * 17e-6 / 60 * (37 - 28), rel=1e-6)
+    assert all(row["ledger_imbalance"] <= 0.01 for row in rows)
+    summary = json.loads((out / "summary.json").read_text())
+    assert 0 < summary["tissue_share_of_rf_energy"] < summary["tissue_share_of_rf_energy_in_domain"] < 1
+    assert summary["max_ledger_imbalance"] == max(row["ledger_imbalance"] for row in rows)
+    rf = summary["energy_ledger"]["rf_phase"]
+    assert rf["power_j"] == pytest.approx(25.0 * 3.0, rel=1e-3)

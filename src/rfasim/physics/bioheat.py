@@ -146,13 +146,21 @@ class HeatSolver:
             form += beta * u * v * ng.ds(definedon=self.mesh.Boundaries(boundary))
         return form
 
-    def inflow_heat(self, temperature: ng.GridFunction) -> float:
-        """Heat the inflow condition adds at ``temperature`` [W]: ∫_{Γ_in} β (T_in − T) ds."""
+    def inflow_heat(self, temperature: ng.CoefficientFunction | float) -> float:
+        """Heat the inflow condition adds at ``temperature`` (a field or a value) [W]:
+        ∫_{Γ_in} β (T_in − T) ds; 0 without an inflow condition."""
         if self.inflow is None:
             return 0.0
         boundary, beta, inflow_temperature = self.inflow
         return float(ng.Integrate(beta * (inflow_temperature - temperature), self.mesh, ng.BND,
                                   definedon=self.mesh.Boundaries(boundary)))
+
+    def reaction(self, temperature: ng.GridFunction) -> np.ndarray:
+        """A T − f of the last step's system at every dof [W]: ≈ 0 at the free dofs, minus the
+        heat conducted out through the held ones (the consistent boundary flux)."""
+        residual = temperature.vec.CreateVector()
+        residual.data = self.form.mat * temperature.vec - self._rhs.vec
+        return residual.FV().NumPy().copy()
 
     def new_field(self, value: float) -> ng.GridFunction:
         field = ng.GridFunction(self.space, "temperature")
@@ -182,6 +190,7 @@ class HeatSolver:
             boundary, beta, inflow_temperature = self.inflow
             linear += beta * inflow_temperature * v * ng.ds(definedon=self.mesh.Boundaries(boundary))
         linear.Assemble()
+        self._rhs = linear  # the step's right-hand side, for reaction()
 
         following = ng.GridFunction(self.space, "temperature")
         following.Set(boundary_values, ng.BND)

@@ -23,6 +23,7 @@ from rfasim.physics.checkpoint import CheckpointStore, LoopState
 from rfasim.physics.celldeath import ArrheniusThreeState, CellDeathModel, ONeillThreeState, advance, substeps_for
 from rfasim.physics.electrical import PotentialSolver, joule_heating
 from rfasim.physics.flow import AdvectingVelocity, FlowField, irrigation_rate_ml_min
+from rfasim.physics.ledger import EnergyLedger
 
 
 class SolverDivergence(RuntimeError):
@@ -153,6 +154,8 @@ class ElectroThermal:
             advected_region="|".join(names.FLUID), inflow=inflow,
         )
         self.boundary_temperature = ng.CF(thermal.body_temperature_c)
+        self.ledger = EnergyLedger(self.heat, names.BODY_TEMPERATURE_BOUNDARIES, thermal.body_temperature_c,
+                                   "|".join(names.ROBIN_BOUNDARIES), scenario.electrical.si("external_resistance_ohm_m2"))
         self.tissue = TissueTopology.from_mesh(mesh, reference_points)
         self._region_vertices = {names.TISSUE: self.tissue.vertices, names.BLOOD: region_vertices(mesh, names.BLOOD)}
         self._thermistor_volume = ng.Integrate(1, mesh, definedon=mesh.Materials(names.THERMISTOR))
@@ -209,6 +212,7 @@ class ElectroThermal:
                 following = self.heat.step(temperature, step.dt, source, self.boundary_temperature)
             except FloatingPointError as error:
                 raise SolverDivergence(f"t = {step.t_end:.2f} s: {error}") from None
+            ledger = self.ledger.power(source, potential_field) | self.ledger.heat_terms(temperature, following, step.dt, source)
             start = temperature.vec.FV().NumPy()[tissue_vertices]
             end = following.vec.FV().NumPy()[tissue_vertices]
             substeps = substeps_for(step.dt, scenario.cell_death.max_substep_s)
@@ -218,7 +222,7 @@ class ElectroThermal:
             np.maximum(loop.peak_tissue_temperature, end, out=loop.peak_tissue_temperature)
             temperature = following
             t = step.t_end
-            row = self._record(t, circuit, temperature)
+            row = self._record(t, circuit, temperature) | ledger
             loop.timeseries.append(row)
             for key, (region, limit) in SAFETY_LIMITS.items():
                 column = "max_tissue_temperature_c" if region == names.TISSUE else "max_blood_temperature_c"

@@ -666,14 +666,16 @@ def irrigation_profile(scenario: Scenario, tip_centre, axis, rate_m3_s: float) -
 
 
 def inlet_speed_space(mesh: ng.Mesh) -> ng.FESpace:
-    """P1 on the channel inlet only: the space of :func:`inlet_normal_speed`."""
-    return ng.H1(mesh, order=1, definedon=mesh.Boundaries(names.IRRIGATION_INLET))
+    """One value per face of the channel inlet: the space of :func:`inlet_normal_speed`."""
+    return ng.SurfaceL2(mesh, order=0, definedon=mesh.Boundaries(names.IRRIGATION_INLET))
 
 
 def inlet_normal_speed(mesh: ng.Mesh, profile: ng.CoefficientFunction, rate_m3_s: float) -> ng.GridFunction:
-    """|w·n| [m/s] of the saline entering through the channel inlet: the profile interpolated on
-    the inlet disc and scaled so that its integral is ``rate_m3_s`` exactly (the interpolant of
-    the parabola on a disc of a few elements misses part of the flux); zero without irrigation."""
+    """|w·n| [m/s] of the saline entering through the channel inlet, per inlet face: the face
+    mean of the profile scaled so that the total is ``rate_m3_s`` exactly, which is the normal
+    component of the RT0 advecting velocity there (:func:`_prescribed_fluxes`), so the heat
+    solver's inflow condition takes in exactly the enthalpy that the velocity carries; zero
+    without irrigation."""
     speed = ng.GridFunction(inlet_speed_space(mesh), "inlet_speed")
     if rate_m3_s > 0:
         inlet = mesh.Boundaries(names.IRRIGATION_INLET)

@@ -105,3 +105,32 @@ def timeseries_figure(rows: list[dict[str, float]], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
+
+
+def ledger_figure(rows: list[dict[str, float]], rf_duration_s: float, path: Path) -> None:
+    """The energy ledger (rfasim.physics.ledger): where the RF power goes (stacked, RF phase) and
+    the heat terms against time over the RF phase and the first minute after it."""
+    t = np.array([r["time_s"] for r in rows])
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6.5))
+    rf = t <= rf_duration_s + 1e-9
+    powers = [key for key in rows[0] if key.startswith("power_") and key.endswith("_w")]
+    top.stackplot(t[rf], *[[r[key] for r in rows if r["time_s"] <= rf_duration_s + 1e-9] for key in powers],
+                  labels=[key.removeprefix("power_").removesuffix("_w").replace("_", " ") for key in powers])
+    top.set_ylabel("power [W]")
+    top.set_title("where the RF power goes")
+    top.legend(loc="lower right", fontsize=8)
+    top.grid(alpha=0.3)
+    window = t <= rf_duration_s + 60.0
+    for key in [k for k in rows[0] if k.startswith("heat_") and k.endswith("_w")]:
+        values = np.array([r[key] for r in rows])
+        if np.max(np.abs(values[window])) > 1e-3:
+            bottom.plot(t[window], values[window], label=key.removeprefix("heat_").removesuffix("_w").replace("_", " "))
+    bottom.axvline(rf_duration_s, color="0.5", lw=0.8, ls="--")
+    bottom.set_ylabel("heat [W]")
+    bottom.set_xlabel("t [s]")
+    bottom.set_title(f"where the heat goes (largest step imbalance {max(r['ledger_imbalance'] for r in rows):.1e})")
+    bottom.legend(fontsize=8)
+    bottom.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

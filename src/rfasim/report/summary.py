@@ -26,6 +26,7 @@ def summary(run: RunResult) -> dict:
         "initial_impedance_ohm": et.initial_impedance,
         "max_power_error": et.max_power_error,
         "first_exceedance_s": et.first_exceedance_s,
+        **ledger_summary(rows, run.scenario.protocol.rf_duration_s),
         "lesion_criterion": f"{run.scenario.lesion.criterion} >= {run.scenario.lesion.threshold:g}",
         "cell_death_model": run.scenario.cell_death.model,
         **placement_summary(run),
@@ -57,6 +58,27 @@ def placement_summary(run: RunResult) -> dict:
         "newton_iterations": c.newton_iterations,
         "presolve_newton_iterations": c.presolve_newton_iterations,
         "deformed_mesh": run.deformed.diagnostics(),
+    }
+
+
+def ledger_summary(rows: list[dict[str, float]], rf_duration_s: float) -> dict:
+    """The energy ledger (rfasim.physics.ledger) integrated over the RF phase and the whole
+    protocol [J], the tissue's share of the RF energy (of the generator's, and of what is
+    dissipated inside the domain), and the largest relative imbalance of a step."""
+    times = [0.0] + [row["time_s"] for row in rows]
+    terms = [key for key in rows[0] if key.startswith(("power_", "heat_")) and key.endswith("_w") and key != "power_w"]
+
+    def energies(until: float) -> dict[str, float]:
+        return {key.removesuffix("_w") + "_j": sum(row[key] * (t1 - t0) for row, t0, t1 in zip(rows, times, times[1:]) if t1 <= until + 1e-9)
+                for key in ["power_w", *terms]}
+
+    rf = energies(rf_duration_s)
+    inside = rf["heat_source_j"]
+    return {
+        "tissue_share_of_rf_energy": rf["power_tissue_j"] / rf["power_j"] if rf["power_j"] > 0 else math.nan,
+        "tissue_share_of_rf_energy_in_domain": rf["power_tissue_j"] / inside if inside > 0 else math.nan,
+        "max_ledger_imbalance": max(row["ledger_imbalance"] for row in rows),
+        "energy_ledger": {"rf_phase": rf, "whole_protocol": energies(math.inf)},
     }
 
 
@@ -100,5 +122,8 @@ def human_summary(data: dict) -> str:
         f"V = {data['isotherm50_volume_mm3']:.1f} mm³\n"
         f"max tissue {data['max_tissue_temperature_c']:.1f} °C, max blood {data['max_blood_temperature_c']:.1f} °C, "
         f"thermistor max {data['thermistor_max_c']:.1f} °C, initial impedance {data['initial_impedance_ohm']:.1f} Ω, "
-        f"max power error {data['max_power_error']:.1e}, wall time {data['wall_time_s']:.0f} s"
+        f"max power error {data['max_power_error']:.1e}, wall time {data['wall_time_s']:.0f} s\n"
+        f"RF energy: {100 * data['tissue_share_of_rf_energy']:.1f} % into the tissue "
+        f"({100 * data['tissue_share_of_rf_energy_in_domain']:.1f} % of what the domain dissipates); "
+        f"energy ledger balanced to {data['max_ledger_imbalance']:.1e} at every step"
     )

@@ -81,6 +81,7 @@ def _write_contents(run: RunResult, folder: Path) -> dict:
     )
     figures.field_figure(sampled, f"|E| at RF off; tilt {angle:g}°", folder / "electric_field.png")
     figures.timeseries_figure(et.timeseries, folder / "timeseries.png")
+    figures.ledger_figure(et.timeseries, run.scenario.protocol.rf_duration_s, folder / "energy_ledger.png")
     return data
 
 

@@ -1,0 +1,89 @@
+"""The energy ledger of a time step: where the RF power goes, and where the heat goes.
+
+Power, from the potential Φ of the step (paper eq. (1), σ at Tⁿ):
+
+    P = Σ_regions ∫_region σ|∇Φ|² dx + ∫_Γout Φ²/R ds     (tissue, blood, saline, the rest; outside)
+
+Heat, from the implicit-Euler bioheat step Tⁿ → Tⁿ⁺¹ tested with v = 1 (the SUPG and crosswind
+terms carry ∇v and vanish):
+
+    ∫ q dx = stored + saline + Σ_Γ out through Γ,
+    stored  = ∫ ρc(Tⁿ) (Tⁿ⁺¹ − Tⁿ)/Δt dx,
+    saline  = ∫_Γin ρc|w·n| (T_b − T_in) ds = ρc Q (T_b − T_in)   (the saline's cold against body temperature),
+    out through Γ = −Σ_{i ∈ Γ} (A Tⁿ⁺¹ − f)_i   (the discrete reaction at Γ's held dofs: conduction,
+                                                 and on the chamber's wall what the blood carries out).
+
+The step itself advects with the volume term ∫_fluid ρc w·∇T dx and the weak inflow term, whose
+sum over v = 1 is the saline term above only when the velocity is divergence-free, its fluxes
+through the inlet faces are those of the inflow condition and the chamber's inflow and outflow
+balance with the saline's (rfasim.physics.flow); and the reactions are those of the solved
+system only to the solver's tolerance. So the imbalance |∫q − Σ terms| / max |term| measures how
+well the discrete step conserves energy; it is not an identity of the bookkeeping.
+"""
+
+from __future__ import annotations
+
+import ngsolve as ng
+import numpy as np
+
+from rfasim.geometry import names
+from rfasim.physics.bioheat import HeatSolver
+from rfasim.physics.fem import free_mask
+
+#: where the power is dissipated: the regions of the ledger and the subdomains they sum
+POWER_REGIONS = {
+    "tissue": (names.TISSUE,),
+    "blood": (names.BLOOD,),
+    "saline": (names.IRRIGATION,),
+    "catheter_and_board": (names.ELECTRODE, names.THERMISTOR, names.SHAFT, names.BOARD),
+}
+
+
+class EnergyLedger:
+    """Evaluates the ledger of each step of ``heat`` (module docstring) on its mesh."""
+
+    def __init__(self, heat: HeatSolver, held_boundaries: tuple[str, ...], body_temperature_c: float, robin: str,
+                 external_resistance: float):
+        self.heat = heat
+        self.mesh = mesh = heat.mesh
+        self.body_temperature = body_temperature_c
+        self.robin = mesh.Boundaries(robin)
+        self.external_resistance = external_resistance
+        self._order = 2 * heat.space.globalorder + 2
+        # each held dof belongs to the first boundary that holds it (a dof on an edge between two)
+        taken = np.zeros(heat.space.ndof, dtype=bool)
+        self._held_dofs: dict[str, np.ndarray] = {}
+        for boundary in held_boundaries:
+            dofs = free_mask(heat.space.GetDofs(mesh.Boundaries(boundary))) & ~taken
+            taken |= dofs
+            self._held_dofs[boundary] = np.flatnonzero(dofs)
+
+    def power(self, source: ng.CoefficientFunction | float, potential: ng.GridFunction | None) -> dict[str, float]:
+        """Power per region and outside the domain [W] (zeros without RF)."""
+        if potential is None:
+            return {f"power_{region}_w": 0.0 for region in (*POWER_REGIONS, "external")}
+        mesh = self.mesh
+        row = {f"power_{region}_w": ng.Integrate(source, mesh, definedon=mesh.Materials("|".join(parts)), order=self._order)
+               for region, parts in POWER_REGIONS.items()}
+        row["power_external_w"] = ng.Integrate(potential**2 / self.external_resistance, mesh, ng.BND,
+                                               definedon=self.robin, order=self._order)
+        return row
+
+    def heat_terms(self, previous: ng.GridFunction, following: ng.GridFunction, dt: float,
+                   source: ng.CoefficientFunction | float) -> dict[str, float]:
+        """The heat terms of the step that took ``previous`` to ``following`` [W], and the
+        relative imbalance. Call right after :meth:`HeatSolver.step` (it reads the step's system)."""
+        heat, mesh, order = self.heat, self.mesh, self._order
+        rho_c = heat.heat_capacity(previous)
+        row = {
+            "heat_source_w": 0.0 if isinstance(source, float) else ng.Integrate(source, mesh, order=order),  # 0.0: no RF
+            "heat_stored_w": ng.Integrate(rho_c * (following - previous) / dt, mesh, order=order),
+            "heat_saline_w": -heat.inflow_heat(self.body_temperature),
+        }
+        reaction = heat.reaction(following)
+        for boundary, dofs in self._held_dofs.items():
+            row[f"heat_out_{boundary}_w"] = -float(np.sum(reaction[dofs]))
+        sinks = [value for key, value in row.items() if key != "heat_source_w"]
+        scale = max(abs(row["heat_source_w"]), *(abs(value) for value in sinks), 1e-300)
+        row["ledger_imbalance"] = abs(row["heat_source_w"] - sum(sinks)) / scale
+        return row
