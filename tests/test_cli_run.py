@@ -91,7 +91,9 @@ def test_timeseries_has_every_step(finished_run):
     ledger |= {"heat_source_w", "heat_stored_w", "heat_saline_w", "ledger_imbalance"}
     ledger |= {f"heat_out_{boundary}_w" for boundary in ("blood_top", "blood_lateral", "tissue_lateral", "board_lateral", "board_bottom")}
     assert set(rows[0]) == {"time_s", "power_w", "voltage_v", "current_a", "impedance_ohm", "thermistor_c", "max_tissue_temperature_c",
-                            "max_blood_temperature_c"} | ledger
+                            "max_blood_temperature_c", "max_tissue_surface_temperature_c"} | ledger
+    for row in rows:
+        assert float(row["max_tissue_surface_temperature_c"]) <= float(row["max_tissue_temperature_c"])
     for row in rows[:3]:
         assert float(row["power_w"]) == pytest.approx(25, rel=1e-3)
     assert float(rows[-1]["power_w"]) == 0

@@ -143,6 +143,8 @@ def test_study_completes_and_writes_every_output(killed_study):
     table = (out / "table2.md").read_text()
     assert "| Angle | D | W | V |" in table and "(4.86)" in table and "(7.26)" in table and "(130.6)" in table
     assert "| 90° | failed | failed | failed |" in table
+    share = 100 * rows[0.0]["tissue_share_of_rf_energy"]
+    assert 0 < share < 100 and f"| 0° | {share:.1f} (" in table  # where the RF energy goes, per case
     for png in ("fig1_electric_field.png", "fig3_temperature_lesion.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not [p for p in out.rglob(".*")]  # no staging or temporary file is left

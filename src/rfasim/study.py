@@ -474,6 +474,20 @@ def table2_markdown(study: Study, rows: list[dict]) -> str:
                     cell += f" ({fmt.format(published[key])})"
                 cells.append(cell)
         lines.append(f"| {angle:g}° | " + " | ".join(cells) + " |")
+    lines += ["", "Where the RF energy goes and the tissue surface: the tissue's share of the generator's RF energy "
+              "(of what the domain dissipates) [%], the surface lesion's width [mm] and the hottest tissue surface [°C].", ""]
+    lines += ["| Angle | " + " | ".join(f"{f:g} g: tissue share | surface W | surface T max" for f in forces) + " |",
+              "|---|" + "---|" * (3 * len(forces))]
+    for angle in angles:
+        cells = []
+        for force in forces:
+            row = by_case.get((force, angle), {"status": "missing"})
+            if row["status"] != "ok" or "tissue_share_of_rf_energy" not in row:
+                cells += [row["status"] if row["status"] != "ok" else "n/a"] * 3
+                continue
+            cells += [f"{100 * row['tissue_share_of_rf_energy']:.1f} ({100 * row['tissue_share_of_rf_energy_in_domain']:.1f})",
+                      f"{row['surface_width_mm']:.2f}", f"{row['max_tissue_surface_temperature_c']:.1f}"]
+        lines.append(f"| {angle:g}° | " + " | ".join(cells) + " |")
     notes = sorted({r[k] for r in rows if r["status"] == "ok" for k in ("placement", "blood_flow") if k in r})
     lines += ["", "D from the undeformed tissue surface; lesion by the three-state cell-death model "
               f"({next((r['lesion_criterion'] for r in rows if r['status'] == 'ok'), 'n/a')})."]

@@ -16,7 +16,7 @@ import numpy as np
 
 from rfasim.config.schema import CellDeathConfig, Scenario
 from rfasim.geometry import names
-from rfasim.geometry.tissue import TissueTopology, region_vertices
+from rfasim.geometry.tissue import TissueTopology, boundary_vertices, region_vertices
 from rfasim.materials import laws_by_subdomain
 from rfasim.physics.bioheat import HeatSolver
 from rfasim.physics.checkpoint import CheckpointStore, LoopState
@@ -24,6 +24,10 @@ from rfasim.physics.celldeath import ArrheniusThreeState, CellDeathModel, ONeill
 from rfasim.physics.electrical import PotentialSolver, joule_heating
 from rfasim.physics.flow import AdvectingVelocity, FlowField, irrigation_rate_ml_min
 from rfasim.physics.ledger import EnergyLedger
+
+
+#: the vertices of the tissue's upper surface (names.TISSUE_UPPER_SURFACE), for ElectroThermal.vertex_values
+TISSUE_SURFACE = "tissue_surface"
 
 
 class SolverDivergence(RuntimeError):
@@ -157,11 +161,13 @@ class ElectroThermal:
         self.ledger = EnergyLedger(self.heat, names.BODY_TEMPERATURE_BOUNDARIES, thermal.body_temperature_c,
                                    "|".join(names.ROBIN_BOUNDARIES), scenario.electrical.si("external_resistance_ohm_m2"))
         self.tissue = TissueTopology.from_mesh(mesh, reference_points)
-        self._region_vertices = {names.TISSUE: self.tissue.vertices, names.BLOOD: region_vertices(mesh, names.BLOOD)}
+        self._region_vertices = {names.TISSUE: self.tissue.vertices, names.BLOOD: region_vertices(mesh, names.BLOOD),
+                                 TISSUE_SURFACE: boundary_vertices(mesh, *names.TISSUE_UPPER_SURFACE)}
         self._thermistor_volume = ng.Integrate(1, mesh, definedon=mesh.Materials(names.THERMISTOR))
 
     def vertex_values(self, gf: ng.GridFunction, region: str) -> np.ndarray:
-        """Values at the vertices of ``region`` (H1 vertex dofs come first, in vertex order)."""
+        """Values at the vertices of ``region`` (a subdomain, or TISSUE_SURFACE: the tissue's upper
+        surface, against blood, electrode, shaft and pores); H1 vertex dofs come first, in vertex order."""
         return gf.vec.FV().NumPy()[: self.mesh.nv][self._region_vertices[region]]
 
     def run(
@@ -277,4 +283,5 @@ class ElectroThermal:
             "thermistor_c": thermistor / self._thermistor_volume,
             "max_tissue_temperature_c": float(self.vertex_values(temperature, names.TISSUE).max()),
             "max_blood_temperature_c": float(self.vertex_values(temperature, names.BLOOD).max()),
+            "max_tissue_surface_temperature_c": float(self.vertex_values(temperature, TISSUE_SURFACE).max()),
         }

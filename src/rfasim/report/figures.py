@@ -96,7 +96,8 @@ def timeseries_figure(rows: list[dict[str, float]], path: Path) -> None:
     top.plot(t, [r["voltage_v"] for r in rows], label="voltage [V]")
     top.legend()
     top.grid(alpha=0.3)
-    for key, label in (("max_tissue_temperature_c", "max tissue"), ("max_blood_temperature_c", "max blood"), ("thermistor_c", "thermistor")):
+    for key, label in (("max_tissue_temperature_c", "max tissue"), ("max_tissue_surface_temperature_c", "max tissue surface"),
+                       ("max_blood_temperature_c", "max blood"), ("thermistor_c", "thermistor")):
         bottom.plot(t, [r[key] for r in rows], label=label)
     bottom.set_ylabel("T [°C]")
     bottom.set_xlabel("t [s]")

@@ -22,6 +22,7 @@ def summary(run: RunResult) -> dict:
         **isotherm,
         "max_tissue_temperature_c": max(r["max_tissue_temperature_c"] for r in rows),
         "max_blood_temperature_c": max(r["max_blood_temperature_c"] for r in rows),
+        "max_tissue_surface_temperature_c": max(r["max_tissue_surface_temperature_c"] for r in rows),
         "thermistor_max_c": max(r["thermistor_c"] for r in rows),
         "initial_impedance_ohm": et.initial_impedance,
         "max_power_error": et.max_power_error,
@@ -120,7 +121,7 @@ def human_summary(data: dict) -> str:
         f"volume V = {data['volume_mm3']:.1f} mm³, surface width {data['surface_width_mm']:.2f} mm\n"
         f"50 °C isotherm: D = {data['isotherm50_depth_mm']:.2f} mm, W = {data['isotherm50_width_mm']:.2f} mm, "
         f"V = {data['isotherm50_volume_mm3']:.1f} mm³\n"
-        f"max tissue {data['max_tissue_temperature_c']:.1f} °C, max blood {data['max_blood_temperature_c']:.1f} °C, "
+        f"max tissue {data['max_tissue_temperature_c']:.1f} °C (surface {data['max_tissue_surface_temperature_c']:.1f} °C), max blood {data['max_blood_temperature_c']:.1f} °C, "
         f"thermistor max {data['thermistor_max_c']:.1f} °C, initial impedance {data['initial_impedance_ohm']:.1f} Ω, "
         f"max power error {data['max_power_error']:.1e}, wall time {data['wall_time_s']:.0f} s\n"
         f"RF energy: {100 * data['tissue_share_of_rf_energy']:.1f} % into the tissue "
