@@ -207,3 +207,13 @@ def test_displaced_surface_is_blended_to_zero_at_the_block_edge():
     assert abs(uz[np.argmin(abs(radii - (rim - state.edge_blend)))]) > 0  # full u inside the blend
     assert np.max(np.abs(np.diff(uz))) < 0.01 * state.indentation  # continuous
     assert edge_weight(np.array([0.0, rim - state.edge_blend, rim]), state.block_radius, state.edge_blend) == pytest.approx([1, 1, 0])
+
+
+def test_a_catheter_lying_flat_is_pushed_straight_down():
+    """At 90° the axis is horizontal, so the axis push cannot load the tissue: the catheter is
+    pushed straight down, onto its side, and the controlled resultant meets the target."""
+    state, log = controlled("magnitude", angle=90.0)
+    assert state.push_direction == pytest.approx((0.0, 0.0, -1.0))
+    assert state.force_g == pytest.approx(10.0, rel=1e-4)
+    assert 0 < state.indentation < controlled("magnitude")[0].indentation  # a cylinder's side: a line contact
+    assert not any("falling back to the secant" in line for line in log)

@@ -51,7 +51,8 @@ class ContactDivergence(RuntimeError):
 class ContactSettings:
     """Numerical and modelling choices of the contact stage (defaults justified in docs/contact.md)."""
 
-    #: direction in which the catheter is pushed: along its axis (towards the tip) or straight down
+    #: direction in which the catheter is pushed: along its axis (towards the tip; straight down
+    #: when it lies flat, at 90°) or straight down
     push_direction: Literal["axis", "vertical"] = "axis"
     #: which force of the electrode on the tissue is controlled: the magnitude of the resultant
     #: (what a contact-force catheter displays, docs/contact.md), its component along the push
@@ -313,9 +314,9 @@ class ContactSolver:
         self.settings = settings
         self._geometry = (signed_angle_deg, tissue_thickness, domain_radius)  # for a coarser sibling
         self.axis = catheter_axis(signed_angle_deg)
-        self.push = -self.axis if settings.push_direction == "axis" else np.array([0.0, 0.0, -1.0])
-        if self.push[2] > -1e-6:
-            raise ValueError("the push direction must point into the tissue")
+        # a catheter lying flat (90°) cannot be pushed along its axis into the tissue: straight down
+        lying_flat = self.axis[2] < 1e-6
+        self.push = -self.axis if settings.push_direction == "axis" and not lying_flat else np.array([0.0, 0.0, -1.0])
         self.centre0 = np.array([0.0, 0.0, electrode_radius])  # first touch at the origin
         block_radius = domain_radius if settings.block_radius_mm is None else min(settings.block_radius_mm * MM, domain_radius)
         depth = tissue_thickness if settings.block_depth_mm is None else min(settings.block_depth_mm * MM, tissue_thickness)
