@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -58,6 +57,25 @@ def test_a_checkpoint_of_other_source_code_is_refused(tmp_path, monkeypatch):
         CheckpointStore(tmp_path, 1.0, [1.0]).load()
 
 
+#: the killed run dies by SIGKILL right after its first checkpoint at or after this simulated time
+KILL_AT_S = 3.0
+#: ``rfasim run`` whose checkpoint store kills the process once it has saved at KILL_AT_S: the
+#: kill comes from the time loop itself, at a known step, instead of after a wall-clock wait
+DIE_AFTER_CHECKPOINT = """
+import os, signal, sys
+from rfasim.cli import app
+from rfasim.physics.checkpoint import CheckpointStore
+save = CheckpointStore.save
+def save_then_die(self, state, t):
+    save(self, state, t)
+    if t >= {kill_at_s} - 1e-9:
+        os.kill(os.getpid(), signal.SIGKILL)
+CheckpointStore.save = save_then_die
+sys.argv = ["rfasim", "run", *sys.argv[1:]]
+app()
+"""
+
+
 def run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([RFASIM, "run", *args], capture_output=True, text=True, timeout=600)
 
@@ -71,18 +89,13 @@ def test_killed_run_resumes_to_the_same_lesion(tmp_path):
 
     out = tmp_path / "killed"
     restart = checkpoint_folder(out) / CheckpointStore.FILE
-    process = subprocess.Popen([RFASIM, "run", str(scenario), "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline and not restart.exists():
-        time.sleep(0.2)
-    assert restart.exists(), "no checkpoint appeared"
-    time.sleep(1.0)
-    os.kill(process.pid, signal.SIGKILL)
-    process.wait()
+    killed = subprocess.run([sys.executable, "-c", DIE_AFTER_CHECKPOINT.format(kill_at_s=KILL_AT_S), str(scenario), "--out", str(out)],
+                            capture_output=True, text=True, timeout=600)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
     assert not out.exists()
     with np.load(restart) as data:
         saved_time = json.loads(str(data["meta"]))["timeseries"][-1]["time_s"]
-    assert 0 < saved_time < 8.0  # killed while heating
+    assert saved_time == pytest.approx(KILL_AT_S)  # killed while heating, right after that checkpoint
 
     resumed = run("--resume", str(out))
     assert resumed.returncode == 0, resumed.stderr

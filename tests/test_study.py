@@ -106,11 +106,9 @@ def killed_study(tmp_path_factory):
     study = load_study(path)
     killer = WorkerKiller(out, study)
     killer.start()
-    start = time.perf_counter()
     result = runner.invoke(app, ["study", str(path), "--workers", "2", "--out", str(out)])
-    elapsed = time.perf_counter() - start
     killer.join(timeout=5)
-    return {"folder": folder, "out": out, "study": study, "result": result, "killer": killer, "elapsed": elapsed}
+    return {"folder": folder, "out": out, "study": study, "result": result, "killer": killer}
 
 
 def rows_by_angle(out: Path) -> dict[float, dict]:
@@ -262,12 +260,16 @@ BAD_STUDIES = {
 
 
 @pytest.mark.parametrize("case", list(BAD_STUDIES))
-def test_bad_study_file_exits_2_with_one_line(tmp_path, case):
+def test_bad_study_file_exits_2_with_one_line(tmp_path, case, monkeypatch):
     text, expected = BAD_STUDIES[case]
     path = tmp_path / "study.toml"
     path.write_text(text, encoding="utf-8")
     before = set(tmp_path.rglob("*"))
-    start = time.perf_counter()
+
+    def no_cluster(*args, **kwargs):
+        raise AssertionError("a cluster was started for a bad study file")
+
+    monkeypatch.setattr("rfasim.study.dask_client", no_cluster)  # refused before any case is run
     result = runner.invoke(app, ["study", str(path), "--out", str(tmp_path / "out")])
     assert result.exit_code == 2, result.output
     lines = [line for line in result.stderr.splitlines() if line.strip()]
@@ -275,7 +277,6 @@ def test_bad_study_file_exits_2_with_one_line(tmp_path, case):
     assert expected in lines[0]
     assert result.stdout == ""
     assert set(tmp_path.rglob("*")) == before
-    assert time.perf_counter() - start < 5
 
 
 def test_missing_study_file_and_bad_out(tmp_path):

@@ -41,7 +41,9 @@ def test_validate_reproduces_the_committed_numbers(tmp_path):
     committed = [row for row in json.loads(COMMITTED.read_text())["checks"] if row["item"] in CHEAP_ITEMS]
     assert [(r["section"], r["quantity"]) for r in rows] == [(r["section"], r["quantity"]) for r in committed]
     for row, reference in zip(rows, committed):
-        assert row["measured"] == pytest.approx(reference["measured"], rel=1e-6, abs=1e-12), row["quantity"]
+        # a round-off-level measurement (an imbalance of 4.5e-12) changes with the threads' summation
+        # order: its floor is a thousandth of the check's tolerance, not an absolute 1e-12
+        assert row["measured"] == pytest.approx(reference["measured"], rel=1e-6, abs=1e-3 * reference["tolerance"]), row["quantity"]
         assert row["expected"] == reference["expected"] and row["passed"]
     text = (out / "validation.md").read_text()
     assert text.count("| pass |") == len(rows)
