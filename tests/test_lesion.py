@@ -141,6 +141,38 @@ def test_ellipsoid_cut_by_surface(ellipsoid_mesh, z0):
         assert getattr(got, name) <= ref * (1 + 1e-12), name
 
 
+def test_rotated_offset_ellipsoid_as_a_tilted_lesion(ellipsoid_mesh):
+    """A lesion skewed like a tilted one: semi-axes (3.6, 2.4, 2.0) mm, the long axis tilted 35°
+    in the xz-plane, centred off the axis at (1.0, −0.5, −3.5) mm, inside the tissue. Exact:
+    V = 4/3 π a b c; D = −z₀ + √(a² sin²θ + c² cos²θ) (the ellipsoid's half-extent along z);
+    W = 2 max(√(a² cos²θ + c² sin²θ), b) (its shadow on the xy-plane is the ellipse of the
+    top-left 2×2 block of M⁻¹ = R diag(a², b², c²) Rᵀ)."""
+    points, tets, tris = ellipsoid_mesh
+    a, b, c, theta = 3.6 * MM, 2.4 * MM, 2.0 * MM, math.radians(35.0)
+    x0, y0, z0 = 1.0 * MM, -0.5 * MM, -3.5 * MM
+    dx, dy, dz = (points - np.array([x0, y0, z0])).T
+    along = math.cos(theta) * dx - math.sin(theta) * dz  # the long axis (a)
+    across = math.sin(theta) * dx + math.cos(theta) * dz  # the short axis in the xz-plane (c)
+    u = 1.0 - (along / a) ** 2 - (dy / b) ** 2 - (across / c) ** 2
+    got = measure_lesion(points, tets, u, 0.0, tris, surface_level=0.0)
+    exact = {
+        "volume": 4.0 / 3.0 * math.pi * a * b * c,
+        "depth": -z0 + math.sqrt((a * math.sin(theta)) ** 2 + (c * math.cos(theta)) ** 2),
+        "width": 2 * max(math.sqrt((a * math.cos(theta)) ** 2 + (c * math.sin(theta)) ** 2), b),
+        "surface_width": 0.0,
+    }
+    for name, ref in exact.items():
+        val = getattr(got, name)
+        assert val == pytest.approx(ref, rel=0.01, abs=1e-12), (name, val, ref)
+        assert val <= ref * (1 + 1e-12), name  # the P1 interpolant of a concave quadratic lies below it
+    # the skew: the deepest point lies off the centre, at x − x₀ = −(M⁻¹)_xz / h_z
+    # = (a² − c²) sinθ cosθ / h_z = +1.60 mm (within a quarter of the flat bottom's mesh cells)
+    lp = lesion_points(points, tets, u, 0.0)
+    deepest = lp[np.argmin(lp[:, 2])]
+    h_z = math.sqrt((a * math.sin(theta)) ** 2 + (c * math.cos(theta)) ** 2)
+    assert deepest[0] - x0 == pytest.approx((a**2 - c**2) * math.sin(theta) * math.cos(theta) / h_z, abs=0.3 * MM)
+
+
 def test_ellipsoid_numbers_are_what_the_docstring_says():
     e = ellipsoid_exact(-1.0 * MM)
     assert e["depth"] == pytest.approx(5.0 * MM)
