@@ -15,6 +15,9 @@ import pytest
 from rfasim.physics.checkpoint import CheckpointStore, LoopState
 from rfasim.report.writer import checkpoint_folder
 
+#: whole coarse simulations or solver runs: skipped by the quick development subset (README)
+pytestmark = pytest.mark.slow
+
 RFASIM = str(Path(sys.executable).with_name("rfasim"))
 SCENARIO = """
 [protocol]

@@ -16,6 +16,9 @@ from rfasim.cli import EXIT_SOLVER_FAILURE, app
 from rfasim.config import build_scenario
 from rfasim.physics import electrothermal
 
+#: whole coarse simulations or solver runs: skipped by the quick development subset (README)
+pytestmark = pytest.mark.slow
+
 SCENARIO = """
 [protocol]
 rf_duration_s = 3.0

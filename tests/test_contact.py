@@ -27,6 +27,9 @@ from rfasim.physics.contact import (
 from rfasim.units import to_si
 from tests.conftest import scenario
 
+#: whole coarse simulations or solver runs: skipped by the quick development subset (README)
+pytestmark = pytest.mark.slow
+
 ng.SetNumThreads(2)
 
 RADIUS = 2.33e-3 / 2  # 7 Fr tip

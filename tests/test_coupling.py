@@ -16,6 +16,9 @@ from rfasim.physics.flow import FlowSolverSettings, solve_flow
 from rfasim.pipeline import irrigation_phases, measure
 from tests.conftest import SHORT_PROTOCOL, scenario
 
+#: whole coarse simulations or solver runs: skipped by the quick development subset (README)
+pytestmark = pytest.mark.slow
+
 #: the RT0 projection makes every field exactly conservative; a few Picard steps suffice here
 QUICK = FlowSolverSettings(max_iterations=3)
 RF_ONLY = SHORT_PROTOCOL | {"relaxation_s": 0.0}

@@ -16,6 +16,9 @@ from rfasim.physics.contact import capsule_signed_distance, solve_contact
 from rfasim.pipeline import contact_settings
 from tests.conftest import scenario
 
+#: whole coarse simulations or solver runs: skipped by the quick development subset (README)
+pytestmark = pytest.mark.slow
+
 RADIUS = 2.33e-3 / 2
 
 

@@ -28,6 +28,9 @@ QUICK_MEAN = FlowSolverSettings(mode="transient_mean", steps=3, average_steps=2)
 from rfasim.verification.checks import mass_balance_checks
 from tests.conftest import scenario
 
+#: whole coarse simulations or solver runs: skipped by the quick development subset (README)
+pytestmark = pytest.mark.slow
+
 
 def test_schaefer_turek_2d1_coarse():
     """Coarse version of the docs' benchmark (docs/flow.md: 0.01 % drag, 1 % lift when refined)."""

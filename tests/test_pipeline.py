@@ -15,6 +15,9 @@ from rfasim.physics.electrothermal import ElectroThermal, SolverDivergence
 from rfasim.pipeline import measure, run_scenario
 from tests.conftest import scenario
 
+#: whole coarse simulations or solver runs: skipped by the quick development subset (README)
+pytestmark = pytest.mark.slow
+
 TILT_PROTOCOL = {"rf_duration_s": 6.0, "relaxation_s": 4.0, "time_step_rf_s": 1.0, "time_step_relaxation_s": 2.0}
 
 

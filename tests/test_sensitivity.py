@@ -9,6 +9,9 @@ from rfasim.config import build_scenario
 from rfasim.verification import sensitivity
 from rfasim.verification.sensitivity import CHOICES, Variant
 
+#: whole coarse simulations or solver runs: skipped by the quick development subset (README)
+pytestmark = pytest.mark.slow
+
 
 def test_every_choice_is_a_config_field_and_leaves_its_default_out():
     scenario = build_scenario()

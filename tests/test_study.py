@@ -29,6 +29,9 @@ from rfasim.study import (
 
 from rfasim.cli import app
 
+#: whole coarse simulations or solver runs: skipped by the quick development subset (README)
+pytestmark = pytest.mark.slow
+
 runner = CliRunner()
 
 BASE = """

@@ -14,6 +14,9 @@ from rfasim.cli import app
 from rfasim.verification import checks
 from rfasim.verification.checks import Check
 
+#: whole coarse simulations or solver runs: skipped by the quick development subset (README)
+pytestmark = pytest.mark.slow
+
 COMMITTED = Path(__file__).parents[1] / "docs" / "validation.json"
 #: the items the test reruns (seconds each); the others are in the committed report only
 CHEAP_ITEMS = ("potential_convergence", "energy_balance")
