@@ -16,8 +16,9 @@ direction (the catheter axis towards the tip by default, or vertical).  The inde
 
 Force control: the controlled force is the magnitude of the resultant by default (what a
 contact-force catheter displays). s is a Newton unknown beside u (bordered Newton on the force
-along the push, corrected by the ratio to the controlled force), with a safeguarded secant on
-F^{2/3}(s) as the fallback (Hertz: F ∝ δ^{3/2}, so F^{2/3} is nearly linear in s).  See docs/contact.md for the choices and their justification.
+along the push, its target corrected by the ratio to the controlled force), with a safeguarded
+secant on F^{2/3}(s) as the fallback (Hertz: F ∝ δ^{3/2}, so F^{2/3} is nearly linear in s).
+See docs/contact.md for the choices and their justification.
 """
 
 from __future__ import annotations
