@@ -218,7 +218,7 @@ class ElectroThermal:
                 following = self.heat.step(temperature, step.dt, source, self.boundary_temperature)
             except FloatingPointError as error:
                 raise SolverDivergence(f"t = {step.t_end:.2f} s: {error}") from None
-            ledger = self.ledger.power(source, potential_field) | self.ledger.heat_terms(temperature, following, step.dt, source)
+            ledger = self.ledger.step(temperature, following, step.dt, source, potential_field)
             start = temperature.vec.FV().NumPy()[tissue_vertices]
             end = following.vec.FV().NumPy()[tissue_vertices]
             substeps = substeps_for(step.dt, scenario.cell_death.max_substep_s)

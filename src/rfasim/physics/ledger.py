@@ -49,7 +49,11 @@ class EnergyLedger:
         self.body_temperature = body_temperature_c
         self.robin = mesh.Boundaries(robin)
         self.external_resistance = external_resistance
-        self._order = 2 * heat.space.globalorder + 2
+        p = heat.space.globalorder
+        self._order = 2 * p + 2
+        # σ(Tⁿ)|∇Φ|² is a polynomial of degree p + 2(p − 1) on a straight element: one order above
+        # it (P1: order 2, 4x cheaper than order 4, the same split to 2e-6)
+        self._power_order = 3 * p - 1
         # each held dof belongs to the first boundary that holds it (a dof on an edge between two)
         taken = np.zeros(heat.space.ndof, dtype=bool)
         self._held_dofs: dict[str, np.ndarray] = {}
@@ -58,32 +62,29 @@ class EnergyLedger:
             taken |= dofs
             self._held_dofs[boundary] = np.flatnonzero(dofs)
 
-    def power(self, source: ng.CoefficientFunction | float, potential: ng.GridFunction | None) -> dict[str, float]:
-        """Power per region and outside the domain [W] (zeros without RF)."""
-        if potential is None:
-            return {f"power_{region}_w": 0.0 for region in (*POWER_REGIONS, "external")}
-        mesh = self.mesh
-        row = {f"power_{region}_w": ng.Integrate(source, mesh, definedon=mesh.Materials("|".join(parts)), order=self._order)
-               for region, parts in POWER_REGIONS.items()}
-        row["power_external_w"] = ng.Integrate(potential**2 / self.external_resistance, mesh, ng.BND,
-                                               definedon=self.robin, order=self._order)
-        return row
-
-    def heat_terms(self, previous: ng.GridFunction, following: ng.GridFunction, dt: float,
-                   source: ng.CoefficientFunction | float) -> dict[str, float]:
-        """The heat terms of the step that took ``previous`` to ``following`` [W], and the
-        relative imbalance. Call right after :meth:`HeatSolver.step` (it reads the step's system)."""
+    def step(self, previous: ng.GridFunction, following: ng.GridFunction, dt: float,
+             source: ng.CoefficientFunction | float, potential: ng.GridFunction | None) -> dict[str, float]:
+        """The ledger of the step that took ``previous`` to ``following`` with the heat
+        ``source`` of the potential ``potential`` (None and 0.0 without RF) [W], and the relative
+        imbalance. Call right after :meth:`HeatSolver.step` (it reads the step's system)."""
         heat, mesh, order = self.heat, self.mesh, self._order
+        row = {f"power_{region}_w": 0.0 for region in (*POWER_REGIONS, "external")}
+        if potential is not None:
+            per_material = dict(zip(mesh.GetMaterials(), ng.Integrate(source.Compile(), mesh, order=self._power_order, region_wise=True)))
+            for region, parts in POWER_REGIONS.items():
+                row[f"power_{region}_w"] = float(sum(per_material.get(part, 0.0) for part in parts))
+            row["power_external_w"] = ng.Integrate(potential**2 / self.external_resistance, mesh, ng.BND,
+                                                   definedon=self.robin, order=order)
         rho_c = heat.heat_capacity(previous)
-        row = {
-            "heat_source_w": 0.0 if isinstance(source, float) else ng.Integrate(source, mesh, order=order),  # 0.0: no RF
+        heat_terms = {
+            "heat_source_w": sum(row[f"power_{region}_w"] for region in POWER_REGIONS),
             "heat_stored_w": ng.Integrate(rho_c * (following - previous) / dt, mesh, order=order),
             "heat_saline_w": -heat.inflow_heat(self.body_temperature),
         }
         reaction = heat.reaction(following)
         for boundary, dofs in self._held_dofs.items():
-            row[f"heat_out_{boundary}_w"] = -float(np.sum(reaction[dofs]))
-        sinks = [value for key, value in row.items() if key != "heat_source_w"]
-        scale = max(abs(row["heat_source_w"]), *(abs(value) for value in sinks), 1e-300)
-        row["ledger_imbalance"] = abs(row["heat_source_w"] - sum(sinks)) / scale
-        return row
+            heat_terms[f"heat_out_{boundary}_w"] = -float(np.sum(reaction[dofs]))
+        sinks = [value for key, value in heat_terms.items() if key != "heat_source_w"]
+        scale = max(abs(heat_terms["heat_source_w"]), *(abs(value) for value in sinks), 1e-300)
+        heat_terms["ledger_imbalance"] = abs(heat_terms["heat_source_w"] - sum(sinks)) / scale
+        return row | heat_terms
