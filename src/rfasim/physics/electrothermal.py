@@ -158,8 +158,7 @@ class ElectroThermal:
             advected_region="|".join(names.FLUID), inflow=inflow,
         )
         self.boundary_temperature = ng.CF(thermal.body_temperature_c)
-        self.ledger = EnergyLedger(self.heat, names.BODY_TEMPERATURE_BOUNDARIES, thermal.body_temperature_c,
-                                   "|".join(names.ROBIN_BOUNDARIES), scenario.electrical.si("external_resistance_ohm_m2"))
+        self.ledger = EnergyLedger(self.heat, names.BODY_TEMPERATURE_BOUNDARIES, thermal.body_temperature_c)
         self.tissue = TissueTopology.from_mesh(mesh, reference_points)
         self._region_vertices = {names.TISSUE: self.tissue.vertices, names.BLOOD: region_vertices(mesh, names.BLOOD),
                                  TISSUE_SURFACE: boundary_vertices(mesh, *names.TISSUE_UPPER_SURFACE)}
@@ -201,7 +200,7 @@ class ElectroThermal:
                 if rate != phase:
                     self.advecting.assign(self.flow[rate])
                     phase = rate
-            potential_field = None
+            potential_field = solution = None
             if step.power > 0:
                 sigma = self.conductivity(temperature)
                 solution = self.potential.solve_at_power(sigma, step.power)
@@ -218,7 +217,7 @@ class ElectroThermal:
                 following = self.heat.step(temperature, step.dt, source, self.boundary_temperature)
             except FloatingPointError as error:
                 raise SolverDivergence(f"t = {step.t_end:.2f} s: {error}") from None
-            ledger = self.ledger.step(temperature, following, step.dt, source, potential_field)
+            ledger = self.ledger.step(temperature, following, step.dt, source, solution)
             start = temperature.vec.FV().NumPy()[tissue_vertices]
             end = following.vec.FV().NumPy()[tissue_vertices]
             substeps = substeps_for(step.dt, scenario.cell_death.max_substep_s)

@@ -28,6 +28,7 @@ import numpy as np
 
 from rfasim.geometry import names
 from rfasim.physics.bioheat import HeatSolver
+from rfasim.physics.electrical import PotentialState
 from rfasim.physics.fem import free_mask
 
 #: where the power is dissipated: the regions of the ledger and the subdomains they sum
@@ -42,13 +43,10 @@ POWER_REGIONS = {
 class EnergyLedger:
     """Evaluates the ledger of each step of ``heat`` (module docstring) on its mesh."""
 
-    def __init__(self, heat: HeatSolver, held_boundaries: tuple[str, ...], body_temperature_c: float, robin: str,
-                 external_resistance: float):
+    def __init__(self, heat: HeatSolver, held_boundaries: tuple[str, ...], body_temperature_c: float):
         self.heat = heat
         self.mesh = mesh = heat.mesh
         self.body_temperature = body_temperature_c
-        self.robin = mesh.Boundaries(robin)
-        self.external_resistance = external_resistance
         p = heat.space.globalorder
         self._order = 2 * p + 2
         # σ(Tⁿ)|∇Φ|² is a polynomial of degree p + 2(p − 1) on a straight element: one order above
@@ -63,18 +61,18 @@ class EnergyLedger:
             self._held_dofs[boundary] = np.flatnonzero(dofs)
 
     def step(self, previous: ng.GridFunction, following: ng.GridFunction, dt: float,
-             source: ng.CoefficientFunction | float, potential: ng.GridFunction | None) -> dict[str, float]:
+             source: ng.CoefficientFunction | float, potential: PotentialState | None) -> dict[str, float]:
         """The ledger of the step that took ``previous`` to ``following`` with the heat
-        ``source`` of the potential ``potential`` (None and 0.0 without RF) [W], and the relative
-        imbalance. Call right after :meth:`HeatSolver.step` (it reads the step's system)."""
+        ``source`` of the potential solution ``potential`` (None and 0.0 without RF; its
+        ``power_external`` is the power outside) [W], and the relative imbalance. Call right
+        after :meth:`HeatSolver.step` (it reads the step's system)."""
         heat, mesh, order = self.heat, self.mesh, self._order
         row = {f"power_{region}_w": 0.0 for region in (*POWER_REGIONS, "external")}
         if potential is not None:
             per_material = dict(zip(mesh.GetMaterials(), ng.Integrate(source.Compile(), mesh, order=self._power_order, region_wise=True)))
             for region, parts in POWER_REGIONS.items():
                 row[f"power_{region}_w"] = float(sum(per_material.get(part, 0.0) for part in parts))
-            row["power_external_w"] = ng.Integrate(potential**2 / self.external_resistance, mesh, ng.BND,
-                                                   definedon=self.robin, order=order)
+            row["power_external_w"] = potential.power_external
         rho_c = heat.heat_capacity(previous)
         heat_terms = {
             "heat_source_w": sum(row[f"power_{region}_w"] for region in POWER_REGIONS),
