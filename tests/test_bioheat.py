@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 
+import math
+
 import ngsolve as ng
 import pytest
 
@@ -69,3 +71,24 @@ def test_supg_is_off_where_diffusion_dominates():
     assert ng.Integrate(tau, mesh) == 0.0
     tau = supg_weight(ng.CF((1.0, 0.0, 0.0)), ng.CF(1.0), ng.CF(1e-6), 1e3)
     assert ng.Integrate(tau, mesh) > 0.0
+
+
+def test_the_gradient_direction_length_is_the_triangles_extent_along_the_gradient():
+    # right triangle with legs a along x and b along y: ∇λ = (−1/a, −1/b), (1/a, 0), (0, 1/b), so
+    # h_∇ = 2 / Σ|r·∇λ| is a for T = x, b for T = y, 2√2 / (2/a + 2/b) for T = x + y, and the
+    # isotropic √(2·area) = √(ab) where ∇T = 0
+    from netgen.meshing import Element2D, FaceDescriptor, Mesh as NetgenMesh, MeshPoint, Pnt
+    from rfasim.physics.bioheat import GradientDirectionLength
+
+    a, b = 2.0, 0.5
+    netgen_mesh = NetgenMesh(dim=2)
+    corners = [netgen_mesh.Add(MeshPoint(Pnt(x, y, 0))) for x, y in ((0, 0), (a, 0), (0, b))]
+    netgen_mesh.Add(FaceDescriptor(bc=1))
+    netgen_mesh.Add(Element2D(1, corners))
+    mesh = ng.Mesh(netgen_mesh)
+    length = GradientDirectionLength(mesh)
+    field = ng.GridFunction(ng.H1(mesh, order=1))
+    for expression, expected in ((ng.x, a), (ng.y, b), (ng.x + ng.y, 2 * math.sqrt(2) / (2 / a + 2 / b)), (ng.CF(1.0), math.sqrt(a * b))):
+        field.Set(expression)
+        length.update(field)
+        assert length.field.vec.FV().NumPy()[0] == pytest.approx(expected, rel=1e-12)

@@ -54,3 +54,23 @@ def test_a_hotter_plate_loses_proportionally_more_heat():
     one, two = (flat_plate_nusselt(scenario, 0.3, "blasius", wall_excess_k=excess) for excess in (5.0, 20.0))
     for a, b in zip(one, two):
         assert a.measured == pytest.approx(b.measured, rel=1e-6)
+
+
+WALL_LAYERS_MM = (0.02, 0.03, 0.045, 0.0675)  # mesh.wall_layer_count = 4 at the default first layer and growth
+
+
+@pytest.mark.parametrize("profile", ["blasius", "slug"])
+def test_wall_layers_resolve_the_wall_flux_at_the_pipelines_element_size(profile):
+    # 0.6 mm is the medium lesion zone's h on the tissue surface: without layers the flux is far
+    # off, with four layers within 10 % (no shock capturing: docs/validation.md)
+    scenario = build_scenario(overrides={"thermal": {"shock_capturing": 0.0}})
+    layered = flat_plate_nusselt(scenario, 0.6, profile, wall_layers_mm=WALL_LAYERS_MM)
+    bare = flat_plate_nusselt(scenario, 0.6, profile)
+    assert all(w.ratio == pytest.approx(1.0, abs=0.1) for w in layered), layered
+    assert any(abs(w.ratio - 1.0) > 0.3 for w in bare), bare
+
+
+def test_the_plate_mesh_grows_the_requested_layers_from_the_plate():
+    mesh = plate_mesh(0.6, wall_layers_mm=WALL_LAYERS_MM)
+    heights = sorted({round(v.point[1] * 1e3, 5) for v in mesh.vertices if 4e-3 < v.point[0] < 6e-3 and v.point[1] < 2e-4})
+    assert heights[:5] == pytest.approx([0.0, 0.02, 0.05, 0.095, 0.1625], abs=1e-6)

@@ -122,3 +122,26 @@ def test_tilt_leans_the_shaft_downstream(mesh_at):
     mirrored = mesh_at(45.0, "upstream")
     centroid_mirror = ng.Integrate(ng.x, mirrored, definedon=mirrored.Materials(names.SHAFT)) / volume(mirrored, names.SHAFT)
     assert centroid_mirror == pytest.approx(-centroid_x, rel=0.01)
+
+
+@pytest.fixture(scope="module")
+def layered_mesh():
+    from rfasim.geometry.meshing import generate_mesh
+    return generate_mesh(scenario(mesh={"resolution": "coarse", "wall_layer_count": 4})).mesh
+
+
+def test_wall_layers_are_thin_tetrahedra_in_the_blood_that_keep_every_area_and_volume(layered_mesh, coarse_mesh):
+    from rfasim.geometry.meshing import vertex_positions, wall_layer_thicknesses
+    assert all(e.type == ng.ET.TET for e in layered_mesh.Elements(ng.VOL))
+    assert layered_mesh.ne > coarse_mesh.ne
+    for name in VERTICAL_AREAS:
+        assert area(layered_mesh, name) == pytest.approx(VERTICAL_AREAS[name], rel=0.01), name
+    for name in VERTICAL_VOLUMES:
+        assert volume(layered_mesh, name) == pytest.approx(VERTICAL_VOLUMES[name], rel=0.01), name
+    # far from the catheter the layers stack up from the tissue surface: 0.02, 0.05, 0.095, 0.1625 mm
+    heights = wall_layer_thicknesses(scenario(mesh={"wall_layer_count": 4}))
+    assert [h / MM for h in heights] == pytest.approx([0.02, 0.03, 0.045, 0.0675])
+    points = vertex_positions(layered_mesh)
+    far = points[(abs(points[:, 0] - 20 * MM) < 3 * MM) & (abs(points[:, 1]) < 3 * MM) & (points[:, 2] > 0) & (points[:, 2] < 0.3 * MM)]
+    levels = sorted(set(round(z / MM, 4) for z in far[:, 2]))
+    assert levels[:4] == pytest.approx([0.02, 0.05, 0.095, 0.1625], abs=1e-4)

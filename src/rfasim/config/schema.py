@@ -191,6 +191,10 @@ class ThermalConfig(Section):
         0.5, "1", "choose (no undershoot below the saline temperature, docs/flow.md)",
         "β of the lagged shock-capturing diffusion of the advected heat", ge=0,
     )
+    shock_capturing_length: Literal["isotropic", "gradient"] = option(
+        "isotropic", "element length of the shock capturing: isotropic |det J|^(1/3), or gradient, the element's "
+        "extent along ∇T (for thin wall layers; docs/validation.md, heated flat plate)",
+    )
 
 
 class FlowConfig(Section):
@@ -380,11 +384,26 @@ class MeshConfig(Section):
     )
     element_order: int = option(1, "polynomial order of the potential and temperature elements")
     geometry_order: int = option(2, "order of the curved-element geometry approximation")
+    wall_layer_count: int = option(
+        0, "element layers grown from the tissue–blood interface into the blood, split into tetrahedra "
+        "(0: none, the default until the flow's velocity projection accepts them: docs/validation.md); 4 resolve "
+        "the thermal boundary layer of the heated flat plate (docs/validation.md)",
+        source="docs/validation.md",
+    )
+    wall_layer_first_mm: float = quantity(
+        0.02, "mm", "docs/validation.md (heated flat plate)",
+        "thickness of the first wall layer at size_factor 1 (scaled by mesh.size_factor)", gt=0, le=0.2,
+    )
+    wall_layer_growth: float = quantity(
+        1.5, "1", "docs/validation.md (heated flat plate)", "thickness ratio of consecutive wall layers", ge=1.0, le=3.0,
+    )
 
     @model_validator(mode="after")
     def _orders(self) -> "MeshConfig":
         if not 1 <= self.element_order <= 3 or not 1 <= self.geometry_order <= 3:
             raise ValueError("mesh.element_order and mesh.geometry_order must be 1, 2 or 3")
+        if not 0 <= self.wall_layer_count <= 12:
+            raise ValueError("mesh.wall_layer_count must be between 0 and 12")
         return self
 
 

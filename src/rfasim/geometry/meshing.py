@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 
 import ngsolve as ng
 import numpy as np
-from netgen.meshing import MeshingParameters
+from netgen.meshing import BoundaryLayerParameters, MeshingParameters, MeshingStep
 from netgen.occ import OCCGeometry
 
 from rfasim.config.schema import Scenario
@@ -102,19 +102,61 @@ class MeshedDomain:
     axis: tuple[float, float, float]  # unit vector along the catheter, from the tip up the shaft
 
 
+def wall_layer_thicknesses(scenario: Scenario) -> list[float]:
+    """Thicknesses [m] of the element layers grown from the tissue–blood interface into the
+    blood: the first ``mesh.wall_layer_first_mm`` × ``mesh.size_factor``, each next one
+    ``mesh.wall_layer_growth`` times thicker."""
+    m = scenario.mesh
+    first = m.si("wall_layer_first_mm") * m.size_factor
+    return [first * m.wall_layer_growth**i for i in range(m.wall_layer_count)]
+
+
+def _wall_layers(ngmesh_surface, shape, scenario: Scenario) -> list[BoundaryLayerParameters]:
+    """The wall layers on the tissue–blood interface, addressed by face number: the faces are
+    named from a surface mesh of the same geometry (the numbering is OpenCascade's)."""
+    thicknesses = wall_layer_thicknesses(scenario)
+    for number, solid in enumerate(shape.solids, start=1):
+        ngmesh_surface.SetMaterial(number, solid.name)
+    name_boundaries(ngmesh_surface, scenario)
+    def faces(*boundaries: str) -> list[int]:
+        return [number for number, descriptor in enumerate(ngmesh_surface.FaceDescriptors(), start=1)
+                if descriptor.bcname in boundaries]
+
+    blood = [number for number, solid in enumerate(shape.solids, start=1) if solid.name == names.BLOOD]
+    # the layers end on the catheter, which meets the tissue surface at an angle: projected onto it
+    catheter = faces(names.ELECTRODE_BLOOD, names.SHAFT_BLOOD, names.PORE_OUTLET)
+    return [BoundaryLayerParameters(boundary=faces(names.TISSUE_TOP), thickness=thicknesses, domain=blood[0],
+                                    project_boundaries=catheter, disable_curving=False)]
+
+
 def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
     """Mesh of the whole domain for the scenario's placement and resolution, curved to
     ``mesh.geometry_order``, with named subdomains and boundaries (blood–tissue plane at
-    ``surface_z`` [m], see domain.layers)."""
+    ``surface_z`` [m], see domain.layers), and thin element layers on the blood side of the
+    tissue–blood interface (:func:`wall_layer_thicknesses`; netgen's prism layers, split into
+    tetrahedra so that every stage sees a tetrahedral mesh)."""
     resolution = resolution_of(scenario)
-    shape, catheter, indentation = assemble(scenario, surface_z)
+
+    def geometry():
+        shape, catheter, indentation = assemble(scenario, surface_z)
+        for solid in shape.solids:
+            if solid.name in (names.ELECTRODE, names.IRRIGATION, names.THERMISTOR):
+                solid.maxh = resolution.electrode_h_mm * mm
+                for face in solid.faces:
+                    face.maxh = resolution.electrode_h_mm * mm
+        return shape, catheter, indentation
+
     mm = 1e-3
-    for solid in shape.solids:
-        if solid.name in (names.ELECTRODE, names.IRRIGATION, names.THERMISTOR):
-            solid.maxh = resolution.electrode_h_mm * mm
-            for face in solid.faces:
-                face.maxh = resolution.electrode_h_mm * mm
-    ngmesh = OCCGeometry(shape).GenerateMesh(_meshing_parameters(resolution, catheter.tip_centre))
+    shape, catheter, indentation = geometry()
+    layers = []
+    if scenario.mesh.wall_layer_count:
+        surface = OCCGeometry(shape).GenerateMesh(_meshing_parameters(resolution, catheter.tip_centre),
+                                                  perfstepsend=MeshingStep.MESHSURFACE)
+        layers = _wall_layers(surface, shape, scenario)
+        shape, catheter, indentation = geometry()  # a fresh shape: netgen keeps state on the meshed one
+    ngmesh = OCCGeometry(shape).GenerateMesh(_meshing_parameters(resolution, catheter.tip_centre), boundary_layers=layers)
+    if layers:
+        ngmesh.Split2Tets()
     name_boundaries(ngmesh, scenario)
     mesh = ng.Mesh(ngmesh)
     mesh.Curve(scenario.mesh.geometry_order)

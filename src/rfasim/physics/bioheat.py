@@ -19,8 +19,13 @@ the cell Péclet number Pe = ρc|w|h/(2k): zero where diffusion resolves the lay
 the Galerkin scheme and its convergence rates are untouched there), h/(2|w|) in the
 advection-dominated limit, and at most ~Δt/2 for short time steps.
 SUPG alone is not monotone: at the saline inlet it leaves a ~1.4 °C undershoot below 28 °C on the
-coarse mesh, so a lagged crosswind/shock-capturing diffusion β·ξ(Pe)·h·ρc|w·∇Tⁿ|/|∇Tⁿ| is added
-(β = ``shock_capturing``, 0.5; ξ the same Péclet switch, so it is off where Pe ≤ 1). It is lagged
+coarse mesh, so a lagged crosswind/shock-capturing diffusion β·ξ(Pe)·h_∇·ρc|w·∇Tⁿ|/|∇Tⁿ| is added
+(β = ``shock_capturing``, 0.5; ξ the same Péclet switch, so it is off where Pe ≤ 1). Its length
+h is the isotropic |det J|^{1/d}, or (``shock_capturing_length = "gradient"``)
+h_∇ = 2 / Σ_a |r·∇λ_a|, the element's extent along r = ∇Tⁿ/|∇Tⁿ| (λ_a the barycentric
+coordinates; Tezduyar's h_RGN, Tezduyar & Senga 2006): in thin wall layers ∇T is normal to the
+wall, and the isotropic h there is several times the layer thickness (docs/validation.md,
+heated flat plate). It is lagged
 (Tⁿ), so each step stays linear; it is blind to a front that Tⁿ does not show yet (start the
 irrigation subdomain at the saline temperature).
 """
@@ -32,6 +37,7 @@ from typing import Callable
 import ngsolve as ng
 import numpy as np
 
+from rfasim.geometry.meshing import vertex_positions
 from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus
 
 PropertyLaw = Callable[[ng.CoefficientFunction], ng.CoefficientFunction]
@@ -50,6 +56,33 @@ def supg_weight(velocity: ng.CoefficientFunction, rho_c, conductivity, dt: float
     speed, switch = _speed_and_peclet_switch(velocity, rho_c, conductivity)
     advective = ng.specialcf.mesh_size / (2 * speed) * switch
     return advective / ng.sqrt(1 + (2 * advective / dt) ** 2)
+
+
+class GradientDirectionLength:
+    """h_∇ = 2 / Σ_a |r·∇λ_a| of every straight-sided simplex along r = ∇T/|∇T| of a P1 field
+    (the isotropic |det J|^{1/d} where ∇T = 0), as a piecewise-constant field."""
+
+    def __init__(self, mesh: ng.Mesh):
+        ngmesh, dim = mesh.ngmesh, mesh.dim
+        elements = (ngmesh.Elements3D() if dim == 3 else ngmesh.Elements2D()).NumPy()["nodes"][:, : dim + 1]
+        self.simplices = elements.astype(np.int64) - 1
+        corners = vertex_positions(mesh)[self.simplices][..., :dim]
+        edges = corners[:, 1:] - corners[:, :1]  # rows x_i − x_0; column i of the inverse is ∇λ_i
+        inverse = np.linalg.inv(edges)
+        self.gradients = np.concatenate([-inverse.sum(axis=2, keepdims=True), inverse], axis=2)  # (ne, d, d+1)
+        self.isotropic = np.abs(np.linalg.det(edges)) ** (1 / dim)
+        self.field = ng.GridFunction(ng.L2(mesh, order=0))
+        if self.field.space.ndof != len(self.simplices):
+            raise RuntimeError("the mesh has non-simplicial elements")
+
+    def update(self, temperature: ng.GridFunction) -> None:
+        vertex_values = temperature.vec.FV().NumPy()[: temperature.space.mesh.nv]
+        gradient = np.einsum("eka,ea->ek", self.gradients, vertex_values[self.simplices])
+        norm = np.linalg.norm(gradient, axis=1)
+        flat = norm <= 1e-12 * max(float(norm.max(initial=0.0)), 1e-300)
+        direction = gradient / np.where(flat, 1.0, norm)[:, None]
+        extent = 2.0 / np.maximum(np.abs(np.einsum("ek,eka->ea", direction, self.gradients)).sum(axis=1), 1e-300)
+        self.field.vec.FV().NumPy()[:] = np.where(flat, self.isotropic, extent)
 
 
 class HeatSolver:
@@ -71,6 +104,7 @@ class HeatSolver:
         velocity: ng.CoefficientFunction | None = None,
         stabilised: bool = True,
         shock_capturing: float = 0.5,
+        shock_capturing_length: str = "isotropic",
         advected_region: str | None = None,
         inflow: tuple[str, ng.CoefficientFunction, float] | None = None,
     ):
@@ -87,6 +121,8 @@ class HeatSolver:
         self.stabilised = stabilised  # SUPG on the advection (only used with a velocity)
         #: β of the lagged crosswind/shock-capturing diffusion β·h·ρc|w·∇Tⁿ|/|∇Tⁿ| (0: off)
         self.shock_capturing = shock_capturing
+        #: its length: "isotropic" (|det J|^{1/d}) or "gradient" (h_∇, see GradientDirectionLength)
+        self.shock_capturing_length = shock_capturing_length
         # The lagged shock capturing moves the advected matrix enough that an old factorization
         # preconditions GMRes poorly (~25 iterations at medium): refactorizing every step was
         # 2.5x faster there, rent-or-buy within 10 % of that and safe where factors are dear.
@@ -98,6 +134,7 @@ class HeatSolver:
         region = None if advected_region is None else mesh.Materials(advected_region)
         self._dx_advected = ng.dx(bonus_intorder=bonus, definedon=region)
         self._element_coefficients: list[tuple[ng.GridFunction, ng.CoefficientFunction]] = []
+        self._gradient_length: GradientDirectionLength | None = None  # built with the shock capturing
         self._rho_c = heat_capacity(self.lagged)
         self._k = conductivity(self.lagged)
         self._tau = self._element_constant(self._supg_weight()) if self._advects_stabilised else ng.CF(0.0)
@@ -123,6 +160,9 @@ class HeatSolver:
         norm = ng.sqrt(gradient * gradient + 1e-12)
         _, switch = _speed_and_peclet_switch(w, self._rho_c, self._k)
         h = ng.specialcf.mesh_size
+        if self.shock_capturing_length == "gradient":
+            self._gradient_length = GradientDirectionLength(self.mesh)
+            h = self._gradient_length.field
         return self.shock_capturing * switch * h * self._rho_c * ng.sqrt((w * gradient) ** 2 + 1e-30) / norm
 
     def _bilinear_form(self) -> ng.BilinearForm:
@@ -177,6 +217,8 @@ class HeatSolver:
         """Tⁿ⁺¹ from Tⁿ = ``previous``; ``boundary_values`` gives T_D on the Dirichlet boundaries."""
         self.lagged.vec.data = previous.vec
         self._inverse_dt.Set(1 / dt)
+        if self._gradient_length is not None:
+            self._gradient_length.update(self.lagged)
         for field, coefficient in self._element_coefficients:
             field.Set(coefficient)
         self.form.Assemble()

@@ -253,25 +253,43 @@ FLAT_PLATE_SIZES_MM = {"medium lesion zone": 0.6, "medium electrode": 0.3, "medi
 NUSSELT_TOLERANCE = 0.10
 
 
+#: the wall layers the flat-plate check grows at those sizes (mesh.wall_layer_* = 4 × 0.02 mm × 1.5ⁱ)
+FLAT_PLATE_LAYER_COUNT = 4
+
+
 def flat_plate_nusselt() -> list[Check]:
     """Laminar blood flow over a heated flat plate (rfasim.verification.convection): the mean local
     Nusselt number over x = 2–4, 4–6 and 6–8 mm against Pohlhausen's 0.332 Re_x^½ Pr^⅓ (Blasius
-    velocity, Pr 24) at the pipeline's interface element sizes and a refined one, and against
-    the slipping wall's 0.564 Pe_x^½ (uniform velocity) at the refined size."""
+    velocity, Pr 24) and the slipping wall's 0.564 Pe_x^½ (uniform velocity): at the pipeline's
+    interface element sizes as the pipeline meshes them (mesh.wall_layer_count), with
+    FLAT_PLATE_LAYER_COUNT wall layers (with the configured shock capturing and without it), and
+    at a refined size that verifies the check."""
     from rfasim.config import build_scenario
+    from rfasim.geometry.meshing import wall_layer_thicknesses
     from rfasim.verification.convection import flat_plate_nusselt as nusselt
 
     scenario = build_scenario()
+    layered = build_scenario(overrides={"mesh": {"wall_layer_count": FLAT_PLATE_LAYER_COUNT}})
+    unshocked = build_scenario(overrides={"thermal": {"shock_capturing": 0.0}})
+    configured = tuple(t * 1e3 for t in wall_layer_thicknesses(scenario))
+    layers = tuple(t * 1e3 for t in wall_layer_thicknesses(layered))
+    pipeline = {label: h for label, h in FLAT_PLATE_SIZES_MM.items() if label != "refined"}
+    variants = (
+        (scenario, configured, pipeline, f"{len(configured)} wall layers (the default mesh)"),
+        (scenario, layers, pipeline, f"{len(layers)} wall layers, configured shock capturing"),
+        (unshocked, layers, pipeline, f"{len(layers)} wall layers, no shock capturing"),
+        (scenario, (), {"refined": FLAT_PLATE_SIZES_MM["refined"]}, "no wall layers"),
+    )
     checks = []
-    for profile, reference, sizes in (
-        ("blasius", "Pohlhausen 0.332 Re_x^½ Pr^⅓ (laminar boundary layer)", FLAT_PLATE_SIZES_MM),
-        ("slug", "0.564 Pe_x^½ (uniform velocity, a slipping wall)", {"refined": FLAT_PLATE_SIZES_MM["refined"]}),
-    ):
+    for profile, reference in (("blasius", "Pohlhausen 0.332 Re_x^½ Pr^⅓ (laminar boundary layer)"),
+                               ("slug", "0.564 Pe_x^½ (uniform velocity, a slipping wall)")):
         section = f"Convective heat transfer: heated flat plate, {profile} velocity"
-        for label, h in sizes.items():
-            for window in nusselt(scenario, h, profile):
-                checks.append(Check(section, f"Nu / Nu_ref, x {window.x_from_mm:g}–{window.x_to_mm:g} mm, wall h {h:g} mm ({label})",
-                                    window.ratio, 1.0, NUSSELT_TOLERANCE, "within relative", "", reference))
+        for settings, wall_layers, sizes, description in variants:
+            for label, h in sizes.items():
+                for window in nusselt(settings, h, profile, wall_layers_mm=wall_layers):
+                    checks.append(Check(
+                        section, f"Nu / Nu_ref, x {window.x_from_mm:g}–{window.x_to_mm:g} mm, wall h {h:g} mm ({label}), {description}",
+                        window.ratio, 1.0, NUSSELT_TOLERANCE, "within relative", "", reference))
     return checks
 
 
@@ -440,9 +458,10 @@ OPEN_FAILURES: dict[str, str] = {
                              "width has no observed order (docs/calibration.md). The committed rows predate the force "
                              "magnitude, the saline inflow condition and the GCI criterion (2026-12-18)",
     "sensitivity": "κ = 100 kPa moves the lesion by more than 2 % (docs/calibration.md)",
-    "flat_plate_nusselt": "at the pipeline's interface element sizes (0.25–0.6 mm) the thermal boundary layer "
-                          "(~0.1–0.3 mm) is unresolved and the wall heat flux is −0.6 to 4.1 times the boundary-layer value; within 10 % "
-                          "only from ~0.04 mm (docs/calibration.md)",
+    "flat_plate_nusselt": "the default mesh has no wall layers (the flow's RT0 velocity projection reports singular "
+                          "element matrices on them): at its interface sizes (0.25–0.6 mm) the wall heat flux is 0.1 to 5 "
+                          "times the boundary-layer value. With 4 layers (0.02–0.07 mm) it is within 10 % without shock "
+                          "capturing, +20 to +39 % with it (docs/validation.md)",
 }
 
 #: the items that write figures or tables beside the report: they are given its folder

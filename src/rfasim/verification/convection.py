@@ -26,7 +26,8 @@ from typing import Literal
 
 import ngsolve as ng
 import numpy as np
-from netgen.geom2d import SplineGeometry
+from netgen.meshing import BoundaryLayerParameters
+from netgen.occ import Glue, OCCGeometry, WorkPlane, X, Y
 from scipy.integrate import solve_bvp
 
 from rfasim.config.schema import Scenario
@@ -40,6 +41,11 @@ POHLHAUSEN_COEFFICIENT = 0.332
 SLUG_COEFFICIENT = 1.0 / math.sqrt(math.pi)
 #: the similarity variable's range of the tabulated Blasius solution (f' = 1 to 1e-8 beyond it)
 BLASIUS_ETA_MAX = 12.0
+#: the prescribed field uses the Blasius solution at x ≥ this [m] (Re_x ≈ 4 for blood at 0.5 m/s)
+#: and its x = BLASIUS_X_MIN_M profile before: the similarity solution's wall-normal velocity grows
+#: as x^(−½) at the leading edge, where it does not hold (Re_x → 0), and element-mean SUPG weights
+#: of the elements touching x = 0 made the wall flux downstream depend on their shape by up to 2x
+BLASIUS_X_MIN_M = 2e-5
 
 
 @dataclass(frozen=True)
@@ -96,7 +102,7 @@ def velocity_field(profile: Profile, speed: float, viscosity: float) -> ng.Coeff
         return ng.CF((speed, 0.0))
     eta_table, f_table, fprime_table = blasius_solution()
     f_spline, fprime_spline = _spline(eta_table, f_table), _spline(eta_table, fprime_table)
-    x_positive = ng.IfPos(ng.x - 1e-7, ng.x, 1e-7)
+    x_positive = ng.IfPos(ng.x - BLASIUS_X_MIN_M, ng.x, BLASIUS_X_MIN_M)
     eta = ng.y * ng.sqrt(speed / (viscosity * x_positive))
     inside = eta_table[-1] - eta
     f = ng.IfPos(inside, f_spline(eta), f_table[-1] + (eta - eta_table[-1]))
@@ -110,27 +116,36 @@ def velocity_field(profile: Profile, speed: float, viscosity: float) -> ng.Coeff
 FAR_FIELD_H_MM = 0.6
 
 
-def plate_mesh(h_mm: float, geometry: PlateGeometry = PlateGeometry()) -> ng.Mesh:
+def plate_mesh(h_mm: float, geometry: PlateGeometry = PlateGeometry(), wall_layers_mm: tuple[float, ...] = ()) -> ng.Mesh:
     """An unstructured triangle mesh of the channel (coordinates in m): element size ``h_mm`` in
     the wall layer (the strip 0 ≤ y ≤ ``geometry.layer_mm`` over the whole length, which holds the
-    thermal boundary layer), at most FAR_FIELD_H_MM (or ``h_mm`` if larger) above it."""
+    thermal boundary layer), at most FAR_FIELD_H_MM (or ``h_mm`` if larger) above it. With
+    ``wall_layers_mm``, thin element layers of those thicknesses are grown from the plate into the
+    fluid and split into triangles, as the pipeline's mesh does at the tissue–blood interface
+    (rfasim.geometry.meshing)."""
     mm = 1e-3
     g = geometry
-    x0, x1, y1, y2 = -g.upstream_mm * mm, g.length_mm * mm, g.layer_mm * mm, g.height_mm * mm
-    spline = SplineGeometry()
-    p = [spline.AppendPoint(x, y) for x, y in ((x0, 0), (0, 0), (x1, 0), (x1, y1), (x1, y2), (x0, y2), (x0, y1))]
-    layer, above = 1, 2
-    for start, end, name, left, right in ((0, 1, "symmetry", layer, 0), (1, 2, "plate", layer, 0), (2, 3, "outflow", layer, 0),
-                                          (3, 4, "outflow", above, 0), (4, 5, "top", above, 0), (5, 6, "inflow", above, 0),
-                                          (6, 0, "inflow", layer, 0), (3, 6, "layer_top", layer, above)):
-        spline.Append(["line", p[start], p[end]], bc=name, leftdomain=left, rightdomain=right)
-    spline.SetDomainMaxH(layer, h_mm * mm)
-    return ng.Mesh(spline.GenerateMesh(maxh=max(h_mm, FAR_FIELD_H_MM) * mm))
+    x0, x1, layer, height = -g.upstream_mm * mm, g.length_mm * mm, g.layer_mm * mm, g.height_mm * mm
+    # one strip face whose bottom edge is split at the leading edge: no element edge along x = 0,
+    # where the prescribed velocity jumps to the boundary layer's (singular) one
+    strip = (WorkPlane().MoveTo(x0, 0.0).LineTo(0.0, 0.0, name="symmetry").LineTo(x1, 0.0, name="plate")
+             .LineTo(x1, layer, name="outflow").LineTo(x0, layer).Close(name="inflow").Face())
+    strip.maxh = h_mm * mm
+    above = WorkPlane().MoveTo(x0, layer).Rectangle(x1 - x0, height - layer).Face()
+    above.edges.Min(X).name = "inflow"
+    above.edges.Max(X).name = "outflow"
+    above.edges.Max(Y).name = "top"
+    strip.name = above.name = "fluid"
+    layers = ([BoundaryLayerParameters(boundary="plate|symmetry", thickness=[t * mm for t in wall_layers_mm], domain="fluid")]
+              if wall_layers_mm else [])
+    ngmesh = OCCGeometry(Glue([strip, above]), dim=2).GenerateMesh(maxh=max(h_mm, FAR_FIELD_H_MM) * mm, boundary_layers=layers)
+    ngmesh.Split2Tets()
+    return ng.Mesh(ngmesh)
 
 
 def flat_plate_nusselt(
     scenario: Scenario, h_mm: float, profile: Profile, windows_mm: tuple[tuple[float, float], ...] = ((2.0, 4.0), (4.0, 6.0), (6.0, 8.0)),
-    geometry: PlateGeometry = PlateGeometry(), wall_excess_k: float = 10.0,
+    geometry: PlateGeometry = PlateGeometry(), wall_excess_k: float = 10.0, wall_layers_mm: tuple[float, ...] = (),
 ) -> list[NusseltWindow]:
     """The mean Nu_x over each window [mm] at mesh size ``h_mm``, against the analytic profile's.
 
@@ -142,9 +157,10 @@ def flat_plate_nusselt(
     viscosity = flow.dynamic_viscosity / flow.density
     speed = flow.blood_velocity_m_s
     ambient = scenario.thermal.body_temperature_c
-    mesh = plate_mesh(h_mm, geometry)
+    mesh = plate_mesh(h_mm, geometry, wall_layers_mm)
     solver = HeatSolver(mesh, 1, "plate|inflow|top", lambda _: ng.CF(rho_c), lambda _: ng.CF(k),
-                        velocity_field(profile, speed, viscosity), shock_capturing=scenario.thermal.shock_capturing)
+                        velocity_field(profile, speed, viscosity), shock_capturing=scenario.thermal.shock_capturing,
+                        shock_capturing_length=scenario.thermal.shock_capturing_length)
     walls = mesh.BoundaryCF({"plate": ambient + wall_excess_k}, default=ambient)
     temperature = solver.new_field(ambient)
     for _ in range(3):
