@@ -92,3 +92,15 @@ def test_the_gradient_direction_length_is_the_triangles_extent_along_the_gradien
         field.Set(expression)
         length.update(field)
         assert length.field.vec.FV().NumPy()[0] == pytest.approx(expected, rel=1e-12)
+
+
+def test_implicit_euler_with_lagged_coefficients_is_first_order_in_time():
+    # T* = 1 + e^(−t) s(x) with ρc(T), k(x, T): the time error dominates the P3 space error, and
+    # halving Δt must halve it (a coefficient frozen at T⁰ or a source at the old time level
+    # changes the error's limit or its order)
+    from rfasim.verification.checks import TIME_ORDER_SLACK, TIME_STEPS
+    from rfasim.verification.mms import heat_time_error, time_rates
+
+    errs = [heat_time_error(dt) for dt in TIME_STEPS]
+    assert errs[0] > errs[1] > errs[2] > 0
+    assert time_rates(TIME_STEPS, errs)[-1] == pytest.approx(1.0, abs=TIME_ORDER_SLACK)

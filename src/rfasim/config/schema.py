@@ -386,8 +386,9 @@ class MeshConfig(Section):
     geometry_order: int = option(2, "order of the curved-element geometry approximation")
     wall_layer_count: int = option(
         0, "element layers grown from the tissue–blood interface into the blood, split into tetrahedra "
-        "(0: none, the default until the flow's velocity projection accepts them: docs/validation.md); 4 resolve "
-        "the thermal boundary layer of the heated flat plate (docs/validation.md)",
+        "(0: none, the default: on the catheter mesh they leave inverted curved elements at the contact rim and fail "
+        "to mesh at 60°, docs/calibration.md); 4 resolve the thermal boundary layer of the heated flat plate "
+        "(docs/validation.md)",
         source="docs/validation.md",
     )
     wall_layer_first_mm: float = quantity(

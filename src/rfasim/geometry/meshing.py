@@ -45,7 +45,8 @@ def resolution_of(scenario: Scenario) -> Resolution:
                    max_h_mm=preset.max_h_mm * factor, contact_h_mm=preset.contact_h_mm * factor)
 
 
-def _meshing_parameters(resolution: Resolution, tip: tuple[float, float, float]) -> MeshingParameters:
+def meshing_parameters(resolution: Resolution, tip: tuple[float, float, float]) -> MeshingParameters:
+    """The preset's far-field size and grading, and its lesion-zone size in a ball around ``tip`` [m]."""
     mm = 1e-3
     params = MeshingParameters(maxh=resolution.max_h_mm * mm, grading=resolution.grading)
     step = resolution.zone_h_mm
@@ -150,11 +151,11 @@ def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
     shape, catheter, indentation = geometry()
     layers = []
     if scenario.mesh.wall_layer_count:
-        surface = OCCGeometry(shape).GenerateMesh(_meshing_parameters(resolution, catheter.tip_centre),
+        surface = OCCGeometry(shape).GenerateMesh(meshing_parameters(resolution, catheter.tip_centre),
                                                   perfstepsend=MeshingStep.MESHSURFACE)
         layers = _wall_layers(surface, shape, scenario)
         shape, catheter, indentation = geometry()  # a fresh shape: netgen keeps state on the meshed one
-    ngmesh = OCCGeometry(shape).GenerateMesh(_meshing_parameters(resolution, catheter.tip_centre), boundary_layers=layers)
+    ngmesh = OCCGeometry(shape).GenerateMesh(meshing_parameters(resolution, catheter.tip_centre), boundary_layers=layers)
     if layers:
         ngmesh.Split2Tets()
     name_boundaries(ngmesh, scenario)

@@ -59,8 +59,15 @@ class PotentialSolver:
         self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True)
         # exact for the polynomial part of σ|∇Φ|² on curved elements up to the usual mapping error
         self._quadrature_order = 2 * order + 2
-        self._driven_dofs = np.flatnonzero(free_mask(self.space.GetDofs(self.driven)))
-        self._ground_dofs = np.flatnonzero(free_mask(self.space.GetDofs(self.ground)))
+        # a boundary current is the reaction tested with a function that is 1 on that boundary: the
+        # sum of the P1 hat functions there, i.e. the vertex dofs only (H1 numbers them first; the
+        # hierarchical edge and face functions of order ≥ 2 are not part of the constant)
+        self._driven_dofs = self._vertex_dofs(self.driven)
+        self._ground_dofs = self._vertex_dofs(self.ground)
+
+    def _vertex_dofs(self, region: ng.Region) -> np.ndarray:
+        dofs = np.flatnonzero(free_mask(self.space.GetDofs(region)))
+        return dofs[dofs < self.mesh.nv]
 
     def _forms(self, sigma: ng.CoefficientFunction) -> ng.BilinearForm:
         u, v = self.space.TnT()

@@ -91,6 +91,26 @@ def heat_convergence() -> list[Check]:
     return checks
 
 
+#: the time steps of the time-accuracy study, and how far its observed order may be from 1
+TIME_STEPS = (0.2, 0.1, 0.05)
+TIME_ORDER_SLACK = 0.1
+
+
+def heat_time_convergence() -> list[Check]:
+    """Bioheat solver in time: T* = 1 + e^(−t) sin(πx) cos(πy/2) eᶻ on the unit cube to t = 1, with
+    temperature-dependent ρc = 2 (1 + 0.3 T) and k = (1 + x² + yz/2)(1 + 0.5 T), lagged at Tⁿ as in
+    the pipeline; P3 on a fixed mesh (h 0.2), Δt = 0.2, 0.1, 0.05: implicit Euler with lagged
+    coefficients is first order, so the L2 error at t = 1 must fall at order 1 ± 0.1."""
+    from rfasim.verification.mms import heat_time_error, time_rates
+
+    errs = [heat_time_error(dt) for dt in TIME_STEPS]
+    observed = time_rates(TIME_STEPS, errs)
+    section = "Heat: manufactured solution in time (temperature-dependent ρc and k)"
+    levels = " / ".join(f"{e:.3g}" for e in errs)
+    return [Check(section, f"order in Δt, {TIME_STEPS[-2]:g} → {TIME_STEPS[-1]:g} (L2 errors {levels})",
+                  float(observed[-1]), 1.0, TIME_ORDER_SLACK, "within", "", "implicit Euler, lagged coefficients: order 1")]
+
+
 def energy_balance() -> list[Check]:
     """Insulated cube, tissue properties: each step stores exactly what the source injects,
     ∫ρc(Tⁿ)(Tⁿ⁺¹ − Tⁿ) = Δt ∫q (q linear, so the quadrature is exact)."""
@@ -293,6 +313,33 @@ def flat_plate_nusselt() -> list[Check]:
     return checks
 
 
+#: the pipeline's spreading resistance within this fraction of the exact sphere's
+SPREADING_TOLERANCE = 0.02
+
+
+def spreading_resistance() -> list[Check]:
+    """Spreading resistance of the tip sphere (radius 1.165 mm, blood's σ at 37 °C) in a ball of
+    the domain radius (rfasim.verification.spreading), meshed with the pipeline's presets: V/I of
+    the potential solver against (1/a − 1/b)/(4πσ) when grounded at the ball, and
+    + R_ext/(4πb²) behind the pipeline's Robin condition; P1 (the default order) at the coarse
+    and medium presets, P2 at coarse."""
+    from rfasim.config import build_scenario
+    from rfasim.verification.spreading import spreading_resistance as resistance
+
+    section = "Electric potential: spreading resistance of a sphere"
+    checks = []
+    for preset, order in (("coarse", 1), ("medium", 1), ("coarse", 2)):
+        scenario = build_scenario(overrides={"mesh": {"resolution": preset, "element_order": order}})
+        sigma = scenario.materials.blood.conductivity_at_body_temperature
+        for robin in (None, scenario.electrical.si("external_resistance_ohm_m2")):
+            result = resistance(scenario, sigma, robin=robin)
+            boundary = "grounded ball" if robin is None else "Robin condition"
+            source = "(1/a − 1/b)/(4πσ)" + ("" if robin is None else " + R_ext/(4πb²)")
+            checks.append(Check(section, f"V/I, P{order}, {preset} preset ({result.elements} elements), {boundary}",
+                                result.measured, result.exact, SPREADING_TOLERANCE, "within relative", "Ω", source))
+    return checks
+
+
 #: the cases of the discretisation studies: the calibration case and the largest lesion of the study
 DISCRETISATION_CASES = ((10.0, 0.0), (20.0, 60.0))
 #: time-step levels, as factors on the default protocol steps (refinement ratio 2)
@@ -458,10 +505,15 @@ OPEN_FAILURES: dict[str, str] = {
                              "width has no observed order (docs/calibration.md). The committed rows predate the force "
                              "magnitude, the saline inflow condition and the GCI criterion (2026-12-18)",
     "sensitivity": "κ = 100 kPa moves the lesion by more than 2 % (docs/calibration.md)",
-    "flat_plate_nusselt": "the default mesh has no wall layers (the flow's RT0 velocity projection reports singular "
-                          "element matrices on them): at its interface sizes (0.25–0.6 mm) the wall heat flux is 0.1 to 5 "
-                          "times the boundary-layer value. With 4 layers (0.02–0.07 mm) it is within 10 % without shock "
-                          "capturing, +20 to +39 % with it (docs/validation.md)",
+    "spreading_resistance": "P1, the default order, underestimates the grounded sphere's spreading resistance by 5.9 % "
+                            "(coarse) and 3.1 % (medium); behind the Robin condition by 2.6 and 1.4 %; P2 is within "
+                            "0.12 % (docs/validation.md)",
+    "flat_plate_nusselt": "the default mesh has no wall layers: netgen's layers on the catheter mesh leave 121 (coarse) and "
+                          "161 (medium) elements with inverted curved integration points at the contact rim at 0°, fail to "
+                          "mesh at 60°, and the flow's RT0 projection finds singular element matrices on the deformed one. "
+                          "At the default mesh's interface sizes (0.25–0.6 mm) the wall heat flux is 0.15 to 5.2 times the "
+                          "boundary-layer value; with 4 layers (0.02–0.07 mm) within 10 % without shock capturing, +20 to "
+                          "+39 % with it (docs/calibration.md)",
 }
 
 #: the items that write figures or tables beside the report: they are given its folder
@@ -471,8 +523,10 @@ WRITES_FILES = {"sensitivity"}
 CHECKS: dict[str, Callable[[], list[Check]]] = {
     "potential_convergence": potential_convergence,
     "heat_convergence": heat_convergence,
+    "heat_time_convergence": heat_time_convergence,
     "energy_balance": energy_balance,
     "power_balance": power_balance,
+    "spreading_resistance": spreading_resistance,
     "mass_balance": mass_balance,
     "hertz_contact": hertz_contact,
     "navier_stokes_benchmark": navier_stokes_benchmark,

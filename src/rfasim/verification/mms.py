@@ -109,6 +109,49 @@ def heat_error(h: float, order: int, advected: bool = False, steps: int = 2, dt:
     return solver.space.ndof, errors(mesh, temperature, exact, order)
 
 
+#: the time-accuracy problem: T*(x, t) = T_0 + e^(−t) s(x) with temperature-dependent
+#: ρc(T) = c_0 (1 + β_c T) and k(x, T) = k(x) (1 + β_k T), both lagged by the solver
+TIME_BASE_TEMPERATURE = 1.0
+TIME_HEAT_CAPACITY = 2.0
+TIME_CAPACITY_SLOPE = 0.3
+TIME_CONDUCTIVITY_SLOPE = 0.5
+TIME_END = 1.0
+
+
+def heat_time_error(dt: float, order: int = 3, h: float = 0.2) -> float:
+    """ρc(T) ∂T/∂t − div(k(x, T)∇T) = q on the unit cube, T = T* on the boundary, for
+    T* = T_0 + e^(−t) s(x) (q from T*), integrated to t = TIME_END with implicit Euler and the
+    lagged ρc(Tⁿ), k(Tⁿ): both are first order in Δt, so the L2 error at the end must fall at
+    order 1 (the P3 space error is far below it). Returns that error."""
+    from rfasim.physics.bioheat import HeatSolver
+
+    def heat_capacity(temperature):
+        return TIME_HEAT_CAPACITY * (1 + TIME_CAPACITY_SLOPE * temperature)
+
+    def conductivity(temperature):
+        return HEAT_CONDUCTIVITY * (1 + TIME_CONDUCTIVITY_SLOPE * temperature)
+
+    mesh = cube_mesh(h)
+    solver = HeatSolver(mesh, order, FACES, heat_capacity, conductivity)
+    time = ng.Parameter(0.0)
+    exact = TIME_BASE_TEMPERATURE + ng.exp(-time) * HEAT_SHAPE
+    rate = -ng.exp(-time) * HEAT_SHAPE
+    source = heat_capacity(exact) * rate - divergence(conductivity(exact) * gradient(exact))
+    temperature = solver.new_field(0.0)
+    temperature.Set(exact)
+    steps = round(TIME_END / dt)
+    for n in range(1, steps + 1):
+        time.Set(n * dt)
+        temperature = solver.step(temperature, dt, source, exact)
+    return math.sqrt(ng.Integrate((temperature - exact) ** 2, mesh, order=2 * order + 4))
+
+
+def time_rates(steps: tuple[float, ...], errs: list[float]) -> np.ndarray:
+    """Observed orders in Δt between consecutive levels."""
+    dt, e = np.asarray(steps), np.asarray(errs)
+    return np.log(e[1:] / e[:-1]) / np.log(dt[1:] / dt[:-1])
+
+
 def convergence(error, sizes: tuple[float, ...], order: int, **options) -> Convergence:
     """Run ``error(h, order, **options)`` (:func:`potential_error`, :func:`heat_error`) over ``sizes``."""
     results = [error(h, order, **options) for h in sizes]
