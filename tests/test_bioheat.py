@@ -104,3 +104,19 @@ def test_implicit_euler_with_lagged_coefficients_is_first_order_in_time():
     errs = [heat_time_error(dt) for dt in TIME_STEPS]
     assert errs[0] > errs[1] > errs[2] > 0
     assert time_rates(TIME_STEPS, errs)[-1] == pytest.approx(1.0, abs=TIME_ORDER_SLACK)
+
+
+def test_supg_and_the_residual_crosswind_term_converge_when_advection_dominates():
+    # k × 1e-3: cell Péclet ~10², where τ, SUPG and the crosswind term act (the plain MMS above
+    # runs at Pe < 1, where they vanish); steady T*: the L2 error must fall at least at order
+    # p + ½ for SUPG alone and with the residual crosswind term (the advective one is not
+    # consistent: an open result of `rfasim validate heat_advection_dominated`)
+    from rfasim.verification.checks import (ADVECTION_DOMINATED_DIFFUSIVITY, ADVECTION_DOMINATED_DT,
+                                            ADVECTION_DOMINATED_STEPS, SUPG_L2_ORDER_GAIN)
+
+    for shock_capturing, form in ((0.0, "advective"), (0.5, "residual")):
+        study = convergence(heat_error, MMS_SIZES[1], 1, advected=True, diffusivity_scale=ADVECTION_DOMINATED_DIFFUSIVITY,
+                            shock_capturing=shock_capturing, shock_capturing_form=form, steady=True,
+                            steps=ADVECTION_DOMINATED_STEPS, dt=ADVECTION_DOMINATED_DT)
+        assert study.l2_rates[-1] >= 1 + SUPG_L2_ORDER_GAIN - 0.25, (form, study.l2_rates)
+        assert study.l2[-1] < 0.1 * study.l2[0], (form, study.l2)

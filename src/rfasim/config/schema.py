@@ -195,6 +195,10 @@ class ThermalConfig(Section):
         "isotropic", "element length of the shock capturing: isotropic |det J|^(1/3), or gradient, the element's "
         "extent along ∇T (for thin wall layers; docs/validation.md, heated flat plate)",
     )
+    shock_capturing_form: Literal["advective", "residual"] = option(
+        "advective", "strength of the shock capturing: advective ρc|w·∇T| (an O(h) diffusion even on smooth fields), or "
+        "residual, the lagged strong residual capped by it (consistent: docs/validation.md, heat_advection_dominated)",
+    )
 
 
 class FlowConfig(Section):

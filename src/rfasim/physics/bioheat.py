@@ -25,7 +25,11 @@ h is the isotropic |det J|^{1/d}, or (``shock_capturing_length = "gradient"``)
 h_∇ = 2 / Σ_a |r·∇λ_a|, the element's extent along r = ∇Tⁿ/|∇Tⁿ| (λ_a the barycentric
 coordinates; Tezduyar's h_RGN, Tezduyar & Senga 2006): in thin wall layers ∇T is normal to the
 wall, and the isotropic h there is several times the layer thickness (docs/validation.md,
-heated flat plate). It is lagged
+heated flat plate). Its strength is ρc|w·∇Tⁿ| (``shock_capturing_form = "advective"``), which
+does not vanish for a smooth field (an O(h) diffusion: the advection-dominated manufactured
+solution converges at order ~½, docs/validation.md), or the strong residual |Rⁿ| of the lagged
+field's own step (``"residual"``, after Codina 1993), capped by ρc|w·∇Tⁿ|, which vanishes for
+resolved fields. It is lagged
 (Tⁿ), so each step stays linear; it is blind to a front that Tⁿ does not show yet (start the
 irrigation subdomain at the saline temperature).
 """
@@ -105,6 +109,7 @@ class HeatSolver:
         stabilised: bool = True,
         shock_capturing: float = 0.5,
         shock_capturing_length: str = "isotropic",
+        shock_capturing_form: str = "advective",
         advected_region: str | None = None,
         inflow: tuple[str, ng.CoefficientFunction, float] | None = None,
     ):
@@ -123,6 +128,13 @@ class HeatSolver:
         self.shock_capturing = shock_capturing
         #: its length: "isotropic" (|det J|^{1/d}) or "gradient" (h_∇, see GradientDirectionLength)
         self.shock_capturing_length = shock_capturing_length
+        #: its strength: "advective" ρc|w·∇Tⁿ|, or "residual" |Rⁿ| (see _crosswind_diffusion)
+        self.shock_capturing_form = shock_capturing_form
+        self._residual_form = velocity is not None and stabilised and shock_capturing > 0 and shock_capturing_form == "residual"
+        if self._residual_form:
+            self._before = ng.GridFunction(self.space, "temperature before the lagged one")
+            self._inverse_previous_dt = ng.Parameter(0.0)
+            self._lagged_source = ng.GridFunction(ng.L2(mesh, order=0))  # the q the lagged field was solved with
         # The lagged shock capturing moves the advected matrix enough that an old factorization
         # preconditions GMRes poorly (~25 iterations at medium): refactorizing every step was
         # 2.5x faster there, rent-or-buy within 10 % of that and safe where factors are dear.
@@ -155,15 +167,24 @@ class HeatSolver:
         return supg_weight(self.velocity, self._rho_c, self._k, 1 / self._inverse_dt)
 
     def _crosswind_diffusion(self) -> ng.CoefficientFunction:
-        """β ξ(Pe) h ρc |w·∇Tⁿ| / |∇Tⁿ| [W/(mK)]."""
+        """β ξ(Pe) h S / |∇Tⁿ| [W/(mK)], S = ρc|w·∇Tⁿ| or the residual |Rⁿ| (module doc)."""
         w, gradient = self.velocity, ng.grad(self.lagged)
         norm = ng.sqrt(gradient * gradient + 1e-12)
         _, switch = _speed_and_peclet_switch(w, self._rho_c, self._k)
+        strength = self._rho_c * ng.sqrt((w * gradient) ** 2 + 1e-30)
+        if self._residual_form:
+            # the strong residual of the lagged field's own equation, ρc((Tⁿ − Tⁿ⁻¹)/Δt + w·∇Tⁿ) − qⁿ
+            # (P1: no diffusion term): O(h) for a resolved field, so the added diffusion is O(h²)
+            # there (consistent); capped by the advective strength, which it equals at
+            # unresolved fronts, so that it stays bounded where ∇Tⁿ → 0 under a heat source
+            time_rate = (self.lagged - self._before) * self._inverse_previous_dt
+            residual = ng.sqrt((self._rho_c * (time_rate + w * gradient) - self._lagged_source) ** 2 + 1e-30)
+            strength = ng.IfPos(residual - strength, strength, residual)
         h = ng.specialcf.mesh_size
         if self.shock_capturing_length == "gradient":
             self._gradient_length = GradientDirectionLength(self.mesh)
             h = self._gradient_length.field
-        return self.shock_capturing * switch * h * self._rho_c * ng.sqrt((w * gradient) ** 2 + 1e-30) / norm
+        return self.shock_capturing * switch * h * strength / norm
 
     def _bilinear_form(self) -> ng.BilinearForm:
         u, v = self.space.TnT()
@@ -241,4 +262,8 @@ class HeatSolver:
         following.vec.data += self.linear.solve(self.form.mat, rhs)
         if not np.all(np.isfinite(following.vec.FV().NumPy())):
             raise FloatingPointError("bioheat step produced non-finite temperatures")
+        if self._residual_form:  # the next step's residual is that of this step's equation
+            self._before.vec.data = previous.vec
+            self._inverse_previous_dt.Set(1 / dt)
+            self._lagged_source.Set(source)
         return following

@@ -160,7 +160,7 @@ class ElectroThermal:
         self.heat = HeatSolver(
             mesh, order, "|".join(names.BODY_TEMPERATURE_BOUNDARIES), piecewise("heat_capacity"), piecewise("thermal_conductivity"),
             None if self.advecting is None else self.advecting.field, shock_capturing=thermal.shock_capturing,
-            shock_capturing_length=thermal.shock_capturing_length,
+            shock_capturing_length=thermal.shock_capturing_length, shock_capturing_form=thermal.shock_capturing_form,
             advected_region="|".join(names.FLUID), inflow=inflow,
         )
         self.boundary_temperature = ng.CF(thermal.body_temperature_c)

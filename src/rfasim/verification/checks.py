@@ -91,6 +91,37 @@ def heat_convergence() -> list[Check]:
     return checks
 
 
+#: k scale of the advection-dominated manufactured solution (cell Péclet ~10²–10³), and the
+#: L2 order SUPG promises there: p + ½ (Johnson, Nävert & Pitkäranta 1984)
+ADVECTION_DOMINATED_DIFFUSIVITY = 1e-3
+ADVECTION_DOMINATED_STEPS, ADVECTION_DOMINATED_DT = 4, 1e3
+SUPG_L2_ORDER_GAIN = 0.5
+
+
+def heat_advection_dominated() -> list[Check]:
+    """The steady heat MMS T* = sin(πx) cos(πy/2) eᶻ with the wind w = (1, 0.5, 0) and k scaled
+    by 1e-3, so that advection dominates (cell Péclet 10²–10³) and the stabilisation acts
+    (four implicit Euler steps of 1000: the steady state): SUPG alone, and SUPG with the lagged
+    crosswind term at the configured β in its two forms (advective, residual), P1 and P2 on
+    three meshes each; the L2 error must fall at least at order p + ½ (the SUPG estimate; the
+    crosswind term is held to the same rate)."""
+    from rfasim.config import build_scenario
+
+    beta = build_scenario().thermal.shock_capturing
+    checks = []
+    for shock_capturing, form, label in ((0.0, "advective", "SUPG"), (beta, "advective", f"SUPG + advective crosswind β = {beta:g}"),
+                                         (beta, "residual", f"SUPG + residual crosswind β = {beta:g}")):
+        section = f"Heat: advection-dominated manufactured solution (k × {ADVECTION_DOMINATED_DIFFUSIVITY:g}), {label}"
+        for p in (1, 2):
+            study = convergence(heat_error, MMS_SIZES[p], p, advected=True, diffusivity_scale=ADVECTION_DOMINATED_DIFFUSIVITY,
+                                shock_capturing=shock_capturing, shock_capturing_form=form, steady=True,
+                                steps=ADVECTION_DOMINATED_STEPS, dt=ADVECTION_DOMINATED_DT)
+            span = f"P{p}, ndof {study.ndofs[-2]} → {study.ndofs[-1]} (L2 errors {' / '.join(f'{e:.3g}' for e in study.l2)})"
+            checks.append(Check(section, f"L2 rate, {span}", float(study.l2_rates[-1]), p + SUPG_L2_ORDER_GAIN,
+                                L2_RATE_SLACK, "at least", "", "SUPG estimate O(h^(p+½))"))
+    return checks
+
+
 #: the time steps of the time-accuracy study, and how far its observed order may be from 1
 TIME_STEPS = (0.2, 0.1, 0.05)
 TIME_ORDER_SLACK = 0.1
@@ -505,6 +536,10 @@ OPEN_FAILURES: dict[str, str] = {
                              "width has no observed order (docs/calibration.md). The committed rows predate the force "
                              "magnitude, the saline inflow condition and the GCI criterion (2026-12-18)",
     "sensitivity": "κ = 100 kPa moves the lesion by more than 2 % (docs/calibration.md)",
+    "heat_advection_dominated": "the default (advective) crosswind term β h ρc|w·∇Tⁿ|/|∇Tⁿ| adds an O(h) diffusion to "
+                                "smooth solutions: L2 order 0.41 (P1) and 0.33 (P2), 15 % of |T| on the finest mesh, "
+                                "against 2.5 and 3.4 for SUPG alone; the residual form reaches 2.09 (P1, pass) and "
+                                "1.65 (P2) (docs/validation.md)",
     "spreading_resistance": "P1, the default order, underestimates the grounded sphere's spreading resistance by 5.9 % "
                             "(coarse) and 3.1 % (medium); behind the Robin condition by 2.6 and 1.4 %; P2 is within "
                             "0.12 % (docs/validation.md)",
@@ -524,6 +559,7 @@ CHECKS: dict[str, Callable[[], list[Check]]] = {
     "potential_convergence": potential_convergence,
     "heat_convergence": heat_convergence,
     "heat_time_convergence": heat_time_convergence,
+    "heat_advection_dominated": heat_advection_dominated,
     "energy_balance": energy_balance,
     "power_balance": power_balance,
     "spreading_resistance": spreading_resistance,

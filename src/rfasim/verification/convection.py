@@ -160,7 +160,8 @@ def flat_plate_nusselt(
     mesh = plate_mesh(h_mm, geometry, wall_layers_mm)
     solver = HeatSolver(mesh, 1, "plate|inflow|top", lambda _: ng.CF(rho_c), lambda _: ng.CF(k),
                         velocity_field(profile, speed, viscosity), shock_capturing=scenario.thermal.shock_capturing,
-                        shock_capturing_length=scenario.thermal.shock_capturing_length)
+                        shock_capturing_length=scenario.thermal.shock_capturing_length,
+                        shock_capturing_form=scenario.thermal.shock_capturing_form)
     walls = mesh.BoundaryCF({"plate": ambient + wall_excess_k}, default=ambient)
     temperature = solver.new_field(ambient)
     for _ in range(3):

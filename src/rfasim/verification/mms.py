@@ -87,20 +87,29 @@ def potential_error(h: float, order: int) -> tuple[int, tuple[float, float]]:
     return solver.space.ndof, errors(mesh, uh, POTENTIAL_EXACT, order)
 
 
-def heat_error(h: float, order: int, advected: bool = False, steps: int = 2, dt: float = 0.5) -> tuple[int, tuple[float, float]]:
+def heat_error(h: float, order: int, advected: bool = False, steps: int = 2, dt: float = 0.5,
+               diffusivity_scale: float = 1.0, shock_capturing: float = 0.5,
+               shock_capturing_form: str = "advective", steady: bool = False) -> tuple[int, tuple[float, float]]:
     """ρc ∂T/∂t + ρc w·∇T − div(k∇T) = q with T = T* on the whole boundary, for
-    T*(x, t) = (1 + t) s(x): implicit Euler is exact in time for it, so the error is spatial.
-    Returns (ndof, errors) after ``steps`` steps of ``dt``."""
+    T*(x, t) = (1 + t) s(x), or T* = s(x) when ``steady``: implicit Euler is exact in time for
+    both, so the error is spatial. ``diffusivity_scale`` multiplies k (1e-3: cell Péclet numbers
+    ~10²–10³, advection-dominated, where SUPG and, with ``shock_capturing`` > 0, the crosswind
+    term of ``shock_capturing_form`` act). Returns (ndof, errors) after ``steps`` steps of ``dt``."""
     from rfasim.physics.bioheat import HeatSolver
 
     mesh = cube_mesh(h)
     velocity = ng.CF(HEAT_VELOCITY) if advected else None
-    solver = HeatSolver(mesh, order, FACES, lambda T: ng.CF(HEAT_CAPACITY), lambda T: HEAT_CONDUCTIVITY, velocity)
+    conductivity = diffusivity_scale * HEAT_CONDUCTIVITY
+    solver = HeatSolver(mesh, order, FACES, lambda T: ng.CF(HEAT_CAPACITY), lambda T: conductivity, velocity,
+                        shock_capturing=shock_capturing, shock_capturing_form=shock_capturing_form)
     time = ng.Parameter(0.0)
-    exact = (1 + time) * HEAT_SHAPE
-    source = HEAT_CAPACITY * HEAT_SHAPE - (1 + time) * divergence(HEAT_CONDUCTIVITY * gradient(HEAT_SHAPE))
+    amplitude = ng.CF(1.0) if steady else 1 + time
+    exact = amplitude * HEAT_SHAPE
+    source = -amplitude * divergence(conductivity * gradient(HEAT_SHAPE))
+    if not steady:
+        source = source + HEAT_CAPACITY * HEAT_SHAPE
     if velocity is not None:
-        source = source + HEAT_CAPACITY * (1 + time) * (velocity * gradient(HEAT_SHAPE))
+        source = source + HEAT_CAPACITY * amplitude * (velocity * gradient(HEAT_SHAPE))
     temperature = solver.new_field(0.0)
     temperature.Set(exact)
     for n in range(1, steps + 1):
