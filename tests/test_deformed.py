@@ -1,4 +1,5 @@
-"""The mesh of the deformed configuration (geometry/deformed.py), coarse, 10 g at 0°."""
+"""The mesh of the deformed configuration (geometry/deformed.py), coarse, 10 g at 0° and the
+study's most deformed case, 20 g at 60°."""
 
 from __future__ import annotations
 
@@ -22,13 +23,25 @@ pytestmark = pytest.mark.slow
 RADIUS = 2.33e-3 / 2
 
 
+CASES = [(10.0, 0.0), (20.0, 60.0)]
+
+
 @functools.lru_cache(maxsize=None)
-def _case():
-    sc = scenario(placement={"method": "mechanics", "contact_force_g": 10.0})
+def _solved(grams: float, angle: float):
+    sc = scenario(placement={"method": "mechanics", "contact_force_g": grams, "angle_deg": angle})
     with ng.TaskManager():
         _, contact = solve_contact(sc, contact_settings(sc))
         domain = deformed.deformed_mesh(sc, contact)
     return sc, contact, domain
+
+
+def _case():
+    return _solved(*CASES[0])
+
+
+@pytest.fixture(params=CASES, ids=lambda case: f"{case[0]:g}g-{case[1]:g}deg", scope="module")
+def case(request):
+    return _solved(*request.param)
 
 
 @pytest.mark.parametrize("depth_mm", [0.1, 0.4, 0.9])
@@ -74,15 +87,15 @@ def test_local_smoothing_leaves_motions_above_the_target_alone():
     assert np.array_equal(smoothed, motion)
 
 
-def test_the_mesh_interface_has_the_contact_area_and_no_element_degenerates():
-    _, contact, domain = _case()
+def test_the_mesh_interface_has_the_contact_area_and_no_element_degenerates(case):
+    _, contact, domain = case
     assert domain.interface_area == pytest.approx(contact.contact_area, rel=0.05)
     assert domain.min_jacobian > deformed.MIN_JACOBIAN
     assert domain.cut_depth < contact.indentation
 
 
-def test_the_moved_tissue_surface_is_the_contact_stage_surface():
-    sc, contact, domain = _case()
+def test_the_moved_tissue_surface_is_the_contact_stage_surface(case):
+    sc, contact, domain = case
     mesh = domain.meshed.mesh
     points = np.asarray(mesh.ngmesh.Coordinates()).copy()
     points[:, 2] += domain.motion.vec.FV().NumPy()[: mesh.nv]
@@ -96,8 +109,13 @@ def test_the_moved_tissue_surface_is_the_contact_stage_surface():
     assert np.abs(points[far, 2]).max() < 1e-6
     # near it, on the displaced surface X + u(X) of the contact stage: reference points on z = 0
     # (to the piecewise-linear sampling of the surface: within 1 % of the indentation)
-    near = [v for v in top if np.hypot(*points[v, :2]) < 5e-3]
-    assert np.abs(domain.reference_points[near, 2]).max() < 0.01 * contact.indentation
+    # within 0.1 mm of the electrode, at the rim where the real surface leaves it tangentially
+    # and the mesh keeps a blood film (docs/deformed.md), within 5 % (20 g / 60°: 4.1 %)
+    near = np.array([v for v in top if np.hypot(*points[v, :2]) < 5e-3])
+    height = np.abs(domain.reference_points[near, 2])
+    rim = capsule_signed_distance(points[near], domain.meshed.tip_centre, domain.meshed.axis, RADIUS) < 1e-4
+    assert height[~rim].max() < 0.01 * contact.indentation
+    assert height[rim].max(initial=0.0) < 0.05 * contact.indentation
     # the mesh's contact patch lies on the contact stage's surface too, up to where the real
     # surface leaves the electrode tangentially at the rim (docs/deformed.md)
     assert np.abs(domain.reference_points[sorted(patch), 2]).max() < 0.03 * contact.indentation
@@ -106,8 +124,8 @@ def test_the_moved_tissue_surface_is_the_contact_stage_surface():
     assert gaps.min() > -1e-9
 
 
-def test_reference_positions_invert_the_displacement():
-    _, contact, domain = _case()
+def test_reference_positions_invert_the_displacement(case):
+    sc, contact, domain = case
     mesh = domain.meshed.mesh
     tissue = region_vertices(mesh, names.TISSUE)
     assert domain.inverse_residual < deformed.INVERSE_TOLERANCE
@@ -118,14 +136,13 @@ def test_reference_positions_invert_the_displacement():
     assert np.abs(deformed.displaced(contact, reference + offset) - offset - lab).max() < 1e-8
     assert reference[:, 2].max() < 0.03 * contact.indentation  # below the reference top z = 0 (to the rim, above)
     # incompressible-ish tissue: the deformed tissue volume equals the reference slab's within 0.1 %
-    sc = _case()[0]
     slab = math.pi * sc.domain.si("radius_mm") ** 2 * sc.domain.si("tissue_thickness_mm")
     assert ng.Integrate(1, mesh, definedon=mesh.Materials(names.TISSUE)) == pytest.approx(slab, rel=1e-3)
 
 
-def test_lesion_metrics_use_the_reference_coordinates():
+def test_lesion_metrics_use_the_reference_coordinates(case):
     """A field that is a half ball of radius 3 mm in *reference* coordinates measures as one."""
-    _, contact, domain = _case()
+    _, contact, domain = case
     mesh = domain.meshed.mesh
     tissue = region_vertices(mesh, names.TISSUE)
     tets = np.asarray(mesh.ngmesh.Elements3D().NumPy()["nodes"][:, :4], dtype=np.int64) - 1

@@ -41,6 +41,15 @@ def test_schaefer_turek_2d1_coarse():
     assert result["lift"] == pytest.approx(SCHAEFER_TUREK_2D1["lift"], rel=0.2)
 
 
+def test_the_stabilised_p1_flow_has_the_benchmark_drag():
+    # the pipeline's order: SUPG/PSPG/LSIC P1 on the docs' mesh; drag within 2 % (+0.9 % measured)
+    with ng.TaskManager():
+        result = schaefer_turek_2d1(maxh=0.03, cylinder_h=0.005, order=1)
+    assert result["converged"]
+    assert result["drag"] == pytest.approx(SCHAEFER_TUREK_2D1["drag"], rel=0.02)
+    assert abs(result["lift"]) < 2 * SCHAEFER_TUREK_2D1["lift"]
+
+
 @functools.lru_cache(maxsize=None)
 def _catheter():
     sc = scenario()

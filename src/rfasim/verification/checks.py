@@ -280,21 +280,31 @@ def hertz_contact() -> list[Check]:
     return checks
 
 
+#: the benchmark's runs: (order, maxh, cylinder h) — P2 on the docs' refined mesh, and P1 (the
+#: pipeline's stabilised order) on that mesh and one twice as fine
+NAVIER_STOKES_BENCHMARK_RUNS = ((2, 0.03, 0.005), (1, 0.03, 0.005), (1, 0.015, 0.0025))
+
+
 def navier_stokes_benchmark() -> list[Check]:
-    """Schäfer & Turek 2D-1 (steady, Re = 20) with the catheter problem's momentum solver, on the
-    docs' refined mesh (maxh 0.03, cylinder h 0.005, P2; docs/flow.md)."""
+    """Schäfer & Turek 2D-1 (steady, Re = 20) with the catheter problem's momentum solver: P2 on
+    the docs' refined mesh (maxh 0.03, cylinder h 0.005; docs/flow.md), and the pipeline's P1
+    (SUPG/PSPG/LSIC) on that mesh and one twice as fine."""
     from rfasim.physics.flow import SCHAEFER_TUREK_2D1, schaefer_turek_2d1
 
-    result = schaefer_turek_2d1(maxh=0.03, cylinder_h=0.005, order=2)
     section = "Blood flow: Schäfer–Turek 2D-1 benchmark"
     source = "Schäfer & Turek (1996) reference"
-    ok = bool(result["converged"])
-    return [
-        Check(section, "drag coefficient c_D", result["drag"] if ok else math.nan, SCHAEFER_TUREK_2D1["drag"], 0.02,
-              "within relative", "", source),
-        Check(section, "lift coefficient c_L", result["lift"] if ok else math.nan, SCHAEFER_TUREK_2D1["lift"], 0.02,
-              "within relative", "", source),
-    ]
+    checks = []
+    for order, maxh, cylinder_h in NAVIER_STOKES_BENCHMARK_RUNS:
+        result = schaefer_turek_2d1(maxh=maxh, cylinder_h=cylinder_h, order=order)
+        ok = bool(result["converged"])
+        label = f"P{order}, maxh {maxh:g}, cylinder h {cylinder_h:g} ({result['dofs']:.0f} dofs)"
+        checks += [
+            Check(section, f"drag coefficient c_D, {label}", result["drag"] if ok else math.nan, SCHAEFER_TUREK_2D1["drag"], 0.02,
+                  "within relative", "", source),
+            Check(section, f"lift coefficient c_L, {label}", result["lift"] if ok else math.nan, SCHAEFER_TUREK_2D1["lift"], 0.02,
+                  "within relative", "", source),
+        ]
+    return checks
 
 
 #: wall element sizes of the flat-plate check [mm]: the pipeline's at the tissue–blood interface
@@ -540,6 +550,9 @@ OPEN_FAILURES: dict[str, str] = {
                                 "smooth solutions: L2 order 0.41 (P1) and 0.33 (P2), 15 % of |T| on the finest mesh, "
                                 "against 2.5 and 3.4 for SUPG alone; the residual form reaches 2.09 (P1, pass) and "
                                 "1.65 (P2) (docs/validation.md)",
+    "navier_stokes_benchmark": "P1 (the pipeline's order): drag within 0.9 % (0.4 % on the finer mesh), but the small "
+                               "lift is +15.7 % on the docs' mesh and −1.6 % on the finer one (+13.3 % at a third, "
+                               "0.0075: not monotone); P2 within 0.6 % on both (docs/validation.md)",
     "spreading_resistance": "P1, the default order, underestimates the grounded sphere's spreading resistance by 5.9 % "
                             "(coarse) and 3.1 % (medium); behind the Robin condition by 2.6 and 1.4 %; P2 is within "
                             "0.12 % (docs/validation.md)",
