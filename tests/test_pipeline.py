@@ -93,3 +93,23 @@ def test_divergence_stops_the_run(monkeypatch):
     s = scenario(protocol=TILT_PROTOCOL)
     with pytest.raises(SolverDivergence, match="non-finite"):
         run_scenario(s)
+
+
+def test_the_cell_death_fit_recovers_a_known_offset(runs):
+    # targets made by replaying the 0° run with k₁ offset by 8 K: the fit (`rfasim calibrate
+    # --cell-death`) must find 8 K again, and report the run's literature lesion beside it
+    from rfasim.pipeline import damage_metrics
+    from rfasim.physics.calibration import fit_forward_offset
+
+    s, solver, result, lesion = runs[(0.0, "downstream")]
+    known = s.cell_death.model_copy(update={"calibration": "paper-10g0", "calibrated_forward_offset_c": 8.0})
+    made = damage_metrics(s.model_copy(update={"cell_death": known}), solver.tissue,
+                          replayed_state(s.model_copy(update={"cell_death": known}), result, "paper-10g0")).to_mm()
+    assert made["volume_mm3"] > 0
+    targets = {f"calibration_target_{key}": value for key, value in made.items() if key in ("depth_mm", "width_mm", "volume_mm3")}
+    fitted_scenario = s.model_copy(update={"cell_death": known.model_copy(update=targets)})
+    literature = lesion.by_profile["literature"].to_mm()
+    fit = fit_forward_offset(fitted_scenario, solver.tissue, result, literature)
+    assert fit.offset_k == pytest.approx(8.0, abs=0.05)
+    assert fit.literature == literature
+    assert all(abs(error) < 1e-3 for error in fit.relative_errors(fit.calibrated).values())

@@ -182,7 +182,8 @@ def _calibrate_cell_death(scenario: Scenario, threads: int) -> None:
     def on_trial(offset: float, lesion: dict[str, float]) -> None:
         log(f"offset {offset:+.3f} K: D {lesion['depth_mm']:.3f} mm, W {lesion['width_mm']:.3f} mm, V {lesion['volume_mm3']:.2f} mm³")
 
-    fit = fit_forward_offset(scenario, result.solver.tissue, result.electrothermal, on_trial=on_trial)
+    literature = result.lesion.by_profile["literature"].to_mm()
+    fit = fit_forward_offset(scenario, result.solver.tissue, result.electrothermal, literature, on_trial=on_trial)
     for label, lesion in (("literature", fit.literature), ("paper-10g0", fit.calibrated)):
         errors = fit.relative_errors(lesion)
         print(f"# {label}: " + ", ".join(f"{key} {lesion[key]:.3f} ({100 * errors[key]:+.1f} %)" for key in fit.targets))

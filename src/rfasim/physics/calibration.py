@@ -94,13 +94,15 @@ class ForwardOffsetFit:
         return {key: lesion[key] / target - 1.0 for key, target in self.targets.items()}
 
 
-def fit_forward_offset(scenario: Scenario, tissue, result, bounds: tuple[float, float] = (-10.0, 20.0),
-                       tolerance_k: float = 0.01, on_trial: Callable[[float, dict[str, float]], None] | None = None,
-                       ) -> ForwardOffsetFit:
+def fit_forward_offset(scenario: Scenario, tissue, result, literature: dict[str, float],
+                       bounds: tuple[float, float] = (-10.0, 20.0), tolerance_k: float = 0.01,
+                       on_trial: Callable[[float, dict[str, float]], None] | None = None) -> ForwardOffsetFit:
     """The one cell-death scalar of the ``paper-10g0`` profile (model.md §7): the offset of k₁ that
     minimises Σ (m/m* − 1)² over the calibration case's D, W and V against the published m*
     (``cell_death.calibration_target_*``), each trial a replay of ``result``'s temperature history
-    (the cell death does not feed back into T), bounded Brent search to ``tolerance_k``."""
+    (the cell death does not feed back into T), bounded Brent search to ``tolerance_k``.
+    ``literature``: the run's lesion by the literature profile (mm, mm³; the zero offset), reported
+    beside the fit."""
     from rfasim.pipeline import damage_metrics, replayed_state
 
     targets = scenario.cell_death.calibration_targets()
@@ -119,4 +121,4 @@ def fit_forward_offset(scenario: Scenario, tissue, result, bounds: tuple[float, 
 
     best = minimize_scalar(misfit, bounds=bounds, method="bounded", options={"xatol": tolerance_k})
     offset = round(float(best.x), 2)
-    return ForwardOffsetFit(offset, lesion_with(offset), lesion_with(0.0), targets)
+    return ForwardOffsetFit(offset, lesion_with(offset), literature, targets)
