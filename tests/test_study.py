@@ -147,6 +147,7 @@ def test_study_completes_and_writes_every_output(killed_study):
     # a D, W, V panel per cell-death profile: the configured one first, the other replayed
     assert table.index("Cell-death profile `paper-10g0` (the configured one):") < table.index("Cell-death profile `literature`:")
     assert float(csv_rows[0]["volume_mm3_literature"]) == rows[0.0]["lesion_by_cell_death_profile"]["literature"]["volume_mm3"]
+    assert "volume_mm3_paper-10g0" not in csv_rows[0]  # the configured profile's lesion is the row's own volume_mm3
     share = 100 * rows[0.0]["tissue_share_of_rf_energy"]
     assert 0 < share < 100 and f"| 0° | {share:.1f} (" in table  # where the RF energy goes, per case
     for png in ("fig1_electric_field.png", "fig3_temperature_lesion.png"):

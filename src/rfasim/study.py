@@ -348,7 +348,9 @@ def _row(case: Case, result: dict) -> dict:
         summary = dict(result["summary"])
         summary["signed_angle_deg"] = summary.pop("angle_deg", None)
         by_profile = summary.get("lesion_by_cell_death_profile", {})
-        flat = {f"{key}_{profile}": value for profile, lesion in by_profile.items() for key, value in lesion.items()}
+        configured = summary.get("cell_death_calibration")  # its lesion is the row's own depth_mm, …
+        flat = {f"{key}_{profile}": value for profile, lesion in by_profile.items() if profile != configured
+                for key, value in lesion.items()}
         row |= {"computed": result.get("computed", False)} | summary | flat
     else:
         row |= {"error": result.get("error", "unknown error")}
