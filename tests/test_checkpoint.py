@@ -39,7 +39,7 @@ LESION_KEYS = ("depth_mm", "width_mm", "volume_mm3", "surface_width_mm", "isothe
 
 def test_store_round_trip_and_mesh_check(tmp_path):
     state = LoopState(
-        steps_done=3, temperature=np.arange(5.0), cell_state=np.ones((2, 3)) / 3, peak_tissue_temperature=np.array([40.0, 41.0]),
+        steps_done=3, temperature=np.arange(5.0), cell_state=np.ones((2, 3)) / 3,
         tissue_temperature_history=[np.array([37.0, 37.0]), np.array([40.0, 39.0])],
         timeseries=[{"time_s": 1.5, "power_w": 30.0}], first_exceedance_s={"x": None}, max_power_error=1e-7, initial_impedance=121.0,
     )
@@ -57,7 +57,7 @@ def test_store_round_trip_and_mesh_check(tmp_path):
 
 
 def test_a_checkpoint_of_other_source_code_is_refused(tmp_path, monkeypatch):
-    state = LoopState(steps_done=1, temperature=np.zeros(2), cell_state=np.ones((1, 3)), peak_tissue_temperature=np.zeros(1))
+    state = LoopState(steps_done=1, temperature=np.zeros(2), cell_state=np.ones((1, 3)))
     CheckpointStore(tmp_path, 1.0, [1.0]).save(state, 1.0)
     monkeypatch.setattr("rfasim.physics.checkpoint.source_fingerprint", lambda: "the solver changed")
     with pytest.raises(ValueError, match="another version of the rfasim source"):

@@ -26,7 +26,6 @@ class LoopState:
     steps_done: int
     temperature: np.ndarray  # coefficient vector of T
     cell_state: np.ndarray  # (n_tissue_vertices, 3)
-    peak_tissue_temperature: np.ndarray
     #: tissue vertex temperatures [°C] at t = 0 and after each step (for cell-death replays)
     tissue_temperature_history: list[np.ndarray] = field(default_factory=list)
     timeseries: list[dict[str, float]] = field(default_factory=list)
@@ -48,7 +47,7 @@ class CheckpointStore:
     """Saves the loop state every ``interval`` simulated seconds into ``folder/checkpoint.npz``."""
 
     FILE = "checkpoint.npz"
-    ARRAYS = ("temperature", "cell_state", "peak_tissue_temperature", "tissue_temperature_history", "rf_off_temperature",
+    ARRAYS = ("temperature", "cell_state", "tissue_temperature_history", "rf_off_temperature",
               "rf_off_potential", "rf_off_cell_state")
 
     def __init__(self, folder: Path, interval: float, fingerprint: list[float]):

@@ -108,13 +108,17 @@ class ElectroThermalResult:
     timeseries: list[dict[str, float]]
     rf_off: Snapshot
     final: Snapshot
-    peak_tissue_temperature: np.ndarray  # max over time at each tissue vertex [°C]
     #: times [s] (0 and each step's end) and the tissue vertex temperatures [°C] then, shape (steps + 1, n)
     history_times: np.ndarray
     tissue_temperature_history: np.ndarray
     max_power_error: float
     initial_impedance: float
     first_exceedance_s: dict[str, float | None] = field(default_factory=dict)
+
+    @property
+    def peak_tissue_temperature(self) -> np.ndarray:
+        """The max over time at each tissue vertex [°C] (of the recorded history)."""
+        return self.tissue_temperature_history.max(axis=0)
 
 
 SAFETY_LIMITS = {  # model.md §8 (lit: Petras et al. 2021/2022)
@@ -189,7 +193,7 @@ class ElectroThermal:
             initial = temperature.vec.FV().NumPy()
             resume = LoopState(
                 steps_done=0, temperature=initial.copy(), cell_state=model.initial_state(len(tissue_vertices)),
-                peak_tissue_temperature=initial[tissue_vertices].copy(), first_exceedance_s={key: None for key in SAFETY_LIMITS},
+                first_exceedance_s={key: None for key in SAFETY_LIMITS},
                 tissue_temperature_history=[initial[tissue_vertices].copy()],
             )
         loop = resume
@@ -231,7 +235,6 @@ class ElectroThermal:
             loop.cell_state = advance(model, loop.cell_state, start, end, step.dt, substeps)
             if not np.all(np.isfinite(loop.cell_state)):
                 raise SolverDivergence(f"t = {step.t_end:.2f} s: cell-death state became non-finite")
-            np.maximum(loop.peak_tissue_temperature, end, out=loop.peak_tissue_temperature)
             loop.tissue_temperature_history.append(end.copy())
             temperature = following
             t = step.t_end
@@ -257,7 +260,6 @@ class ElectroThermal:
             timeseries=loop.timeseries,
             rf_off=rf_off or final,
             final=final,
-            peak_tissue_temperature=loop.peak_tissue_temperature,
             history_times=np.array([0.0] + [row["time_s"] for row in loop.timeseries]),
             tissue_temperature_history=np.array(loop.tissue_temperature_history),
             max_power_error=loop.max_power_error,
