@@ -145,3 +145,11 @@ def test_wall_layers_are_thin_tetrahedra_in_the_blood_that_keep_every_area_and_v
     far = points[(abs(points[:, 0] - 20 * MM) < 3 * MM) & (abs(points[:, 1]) < 3 * MM) & (points[:, 2] > 0) & (points[:, 2] < 0.3 * MM)]
     levels = sorted(set(round(z / MM, 4) for z in far[:, 2]))
     assert levels[:4] == pytest.approx([0.02, 0.05, 0.095, 0.1625], abs=1e-4)
+
+
+def test_wall_layers_that_netgen_cannot_grow_are_reported_in_one_line():
+    # tilted 30°, the layers' end on the catheter fails to mesh (docs/calibration.md): a stage
+    # failure that names the setting, not netgen's bare "Meshing failed!"
+    from rfasim.geometry.meshing import MeshGenerationError, generate_mesh
+    with pytest.raises(MeshGenerationError, match="mesh.wall_layer_count = 4 wall layers"):
+        generate_mesh(scenario(mesh={"resolution": "coarse", "wall_layer_count": 4}, placement={"angle_deg": 30.0}))

@@ -21,7 +21,7 @@ import numpy as np
 
 from rfasim.config.schema import CELL_DEATH_PROFILES, Scenario
 from rfasim.geometry.deformed import DeformedDomain, DeformedMeshError, deformed_mesh
-from rfasim.geometry.meshing import MeshedDomain, generate_mesh, resolution_of
+from rfasim.geometry.meshing import MeshedDomain, MeshGenerationError, generate_mesh, resolution_of
 from rfasim.geometry.tissue import TissueTopology
 from rfasim.lesion import LesionMetrics, measure_lesion
 from rfasim.physics.checkpoint import CheckpointStore, mesh_fingerprint
@@ -31,7 +31,7 @@ from rfasim.physics.electrothermal import ElectroThermal, ElectroThermalResult, 
 from rfasim.physics.flow import FlowField, FlowSolverSettings, IrrigationFlow, irrigation_rate_ml_min
 
 #: what a stage raises when it cannot deliver a converged, finite state (the CLI exits 3)
-STAGE_FAILURES = (SolverDivergence, ContactDivergence, DeformedMeshError)
+STAGE_FAILURES = (SolverDivergence, ContactDivergence, DeformedMeshError, MeshGenerationError)
 
 
 @dataclass(frozen=True)

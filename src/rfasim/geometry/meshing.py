@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 
 import ngsolve as ng
 import numpy as np
-from netgen.meshing import BoundaryLayerParameters, MeshingParameters, MeshingStep
+from netgen.meshing import BoundaryLayerParameters, MeshingParameters, MeshingStep, NgException
 from netgen.occ import OCCGeometry
 
 from rfasim.config.schema import Scenario
@@ -93,6 +93,10 @@ def name_boundaries(ngmesh, scenario: Scenario) -> None:
         ngmesh.SetBCName(number - 1, name)
 
 
+class MeshGenerationError(RuntimeError):
+    """netgen could not mesh the scenario's domain as configured."""
+
+
 @dataclass(frozen=True)
 class MeshedDomain:
     """The mesh and the placement it was built for."""
@@ -119,6 +123,7 @@ def _wall_layers(ngmesh_surface, shape, scenario: Scenario) -> list[BoundaryLaye
     for number, solid in enumerate(shape.solids, start=1):
         ngmesh_surface.SetMaterial(number, solid.name)
     name_boundaries(ngmesh_surface, scenario)
+
     def faces(*boundaries: str) -> list[int]:
         return [number for number, descriptor in enumerate(ngmesh_surface.FaceDescriptors(), start=1)
                 if descriptor.bcname in boundaries]
@@ -137,6 +142,7 @@ def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
     tissue–blood interface (:func:`wall_layer_thicknesses`; netgen's prism layers, split into
     tetrahedra so that every stage sees a tetrahedral mesh)."""
     resolution = resolution_of(scenario)
+    mm = 1e-3
 
     def geometry():
         shape, catheter, indentation = assemble(scenario, surface_z)
@@ -147,7 +153,6 @@ def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
                     face.maxh = resolution.electrode_h_mm * mm
         return shape, catheter, indentation
 
-    mm = 1e-3
     shape, catheter, indentation = geometry()
     layers = []
     if scenario.mesh.wall_layer_count:
@@ -155,7 +160,15 @@ def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
                                                   perfstepsend=MeshingStep.MESHSURFACE)
         layers = _wall_layers(surface, shape, scenario)
         shape, catheter, indentation = geometry()  # a fresh shape: netgen keeps state on the meshed one
-    ngmesh = OCCGeometry(shape).GenerateMesh(meshing_parameters(resolution, catheter.tip_centre), boundary_layers=layers)
+    try:
+        ngmesh = OCCGeometry(shape).GenerateMesh(meshing_parameters(resolution, catheter.tip_centre), boundary_layers=layers)
+    except NgException as error:
+        if not layers:
+            raise
+        raise MeshGenerationError(
+            f"netgen could not grow mesh.wall_layer_count = {scenario.mesh.wall_layer_count} wall layers for this placement "
+            f"({error}; they fail from ~20° tilt: docs/calibration.md); set mesh.wall_layer_count = 0"
+        ) from error
     if layers:
         ngmesh.Split2Tets()
     name_boundaries(ngmesh, scenario)
