@@ -17,23 +17,24 @@ def exact_grounded(a: float, b: float) -> float:
     return (1 / a - 1 / b) / (4 * math.pi * SIGMA)
 
 
-@pytest.mark.parametrize("order, tolerance", [(2, 0.005), (1, 0.08)])
-def test_the_potential_solver_gives_the_spreading_resistance_of_a_sphere(order, tolerance):
-    # P2 is within 0.5 % at the coarse preset; P1 within 8 % but below the exact value (its
-    # energy is an upper bound of the true energy at fixed V, so V/I errs low)
-    scenario = build_scenario(overrides={"mesh": {"resolution": "coarse", "element_order": order}})
-    a = scenario.catheter.si("diameter_mm") / 2
-    result = spreading_resistance(scenario, SIGMA, outer_radius=OUTER_RADIUS)
-    assert result.exact == pytest.approx(exact_grounded(a, OUTER_RADIUS), rel=1e-12)
-    assert result.ratio == pytest.approx(1.0, abs=tolerance)
-    assert result.ratio < 1.0
-
-
-def test_the_robin_condition_adds_its_resistance_in_series():
+def test_p2_gives_the_spreading_resistance_of_a_sphere_and_the_robin_condition_adds_in_series():
+    # P2 is within 0.5 % at the coarse preset, below the exact value (at fixed V the discrete
+    # energy is an upper bound of the exact one, so V/I errs low); behind the Robin condition
+    # R_ext/(4πb²) adds in series
     scenario = build_scenario(overrides={"mesh": {"resolution": "coarse", "element_order": 2}})
-    robin = 0.02  # Ω·m²
+    a = scenario.catheter.si("diameter_mm") / 2
     grounded = spreading_resistance(scenario, SIGMA, outer_radius=OUTER_RADIUS)
+    assert grounded.exact == pytest.approx(exact_grounded(a, OUTER_RADIUS), rel=1e-12)
+    assert 1.0 - 0.005 < grounded.ratio < 1.0
+    robin = 0.02  # Ω·m²
     behind = spreading_resistance(scenario, SIGMA, robin=robin, outer_radius=OUTER_RADIUS)
     added = robin / (4 * math.pi * OUTER_RADIUS**2)
     assert behind.exact == pytest.approx(grounded.exact + added, rel=1e-12)
     assert behind.measured - grounded.measured == pytest.approx(added, rel=0.01)
+
+
+def test_p1_errs_low_by_a_few_per_cent_at_the_coarse_preset():
+    # the pipeline's order: −5.9 % at coarse in the 40 mm ball (docs/validation.md)
+    scenario = build_scenario(overrides={"mesh": {"resolution": "coarse", "element_order": 1}})
+    result = spreading_resistance(scenario, SIGMA, outer_radius=OUTER_RADIUS)
+    assert 1.0 - 0.08 < result.ratio < 1.0
