@@ -391,7 +391,7 @@ class MeshConfig(Section):
     wall_layer_count: int = option(
         0, "element layers grown from the tissue–blood interface into the blood, split into tetrahedra "
         "(0: none, the default: on the catheter mesh they leave inverted curved elements at the contact rim and fail "
-        "to mesh at 60°, docs/calibration.md); 4 resolve the thermal boundary layer of the heated flat plate "
+        "to mesh from ~20° tilt, docs/calibration.md); 4 resolve the thermal boundary layer of the heated flat plate "
         "(docs/validation.md)",
         source="docs/validation.md",
     )

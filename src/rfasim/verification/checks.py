@@ -558,7 +558,7 @@ OPEN_FAILURES: dict[str, str] = {
                             "0.12 % (docs/validation.md)",
     "flat_plate_nusselt": "the default mesh has no wall layers: netgen's layers on the catheter mesh leave 121 (coarse) and "
                           "161 (medium) elements with inverted curved integration points at the contact rim at 0°, fail to "
-                          "mesh at 60°, and the flow's RT0 projection finds singular element matrices on the deformed one. "
+                          "mesh from ~20° tilt, and the flow's RT0 projection finds singular element matrices on the deformed one. "
                           "At the default mesh's interface sizes (0.25–0.6 mm) the wall heat flux is 0.15 to 5.2 times the "
                           "boundary-layer value; with 4 layers (0.02–0.07 mm) within 10 % without shock capturing, +20 to "
                           "+39 % with it (docs/calibration.md)",
