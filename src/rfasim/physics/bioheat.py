@@ -19,7 +19,7 @@ the cell Péclet number Pe = ρc|w|h/(2k): zero where diffusion resolves the lay
 the Galerkin scheme and its convergence rates are untouched there), h/(2|w|) in the
 advection-dominated limit, and at most ~Δt/2 for short time steps.
 SUPG alone is not monotone: at the saline inlet it leaves a ~1.4 °C undershoot below 28 °C on the
-coarse mesh, so a lagged crosswind/shock-capturing diffusion β·ξ(Pe)·h_∇·ρc|w·∇Tⁿ|/|∇Tⁿ| is added
+coarse mesh, so a lagged crosswind/shock-capturing diffusion β·ξ(Pe)·h·ρc|w·∇Tⁿ|/|∇Tⁿ| is added
 (β = ``shock_capturing``, 0.5; ξ the same Péclet switch, so it is off where Pe ≤ 1). Its length
 h is the isotropic |det J|^{1/d}, or (``shock_capturing_length = "gradient"``)
 h_∇ = 2 / Σ_a |r·∇λ_a|, the element's extent along r = ∇Tⁿ/|∇Tⁿ| (λ_a the barycentric
@@ -126,6 +126,8 @@ class HeatSolver:
         self.stabilised = stabilised  # SUPG on the advection (only used with a velocity)
         #: β of the lagged crosswind/shock-capturing diffusion β·h·ρc|w·∇Tⁿ|/|∇Tⁿ| (0: off)
         self.shock_capturing = shock_capturing
+        if shock_capturing_length not in ("isotropic", "gradient") or shock_capturing_form not in ("advective", "residual"):
+            raise ValueError(f"unknown shock capturing length {shock_capturing_length!r} or form {shock_capturing_form!r}")
         #: its length: "isotropic" (|det J|^{1/d}) or "gradient" (h_∇, see GradientDirectionLength)
         self.shock_capturing_length = shock_capturing_length
         #: its strength: "advective" ρc|w·∇Tⁿ|, or "residual" |Rⁿ| (see _crosswind_diffusion)
