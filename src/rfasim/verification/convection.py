@@ -120,8 +120,9 @@ def plate_mesh(h_mm: float, geometry: PlateGeometry = PlateGeometry(), wall_laye
     """An unstructured triangle mesh of the channel (coordinates in m): element size ``h_mm`` in
     the wall layer (the strip 0 ≤ y ≤ ``geometry.layer_mm`` over the whole length, which holds the
     thermal boundary layer), at most FAR_FIELD_H_MM (or ``h_mm`` if larger) above it. With
-    ``wall_layers_mm``, thin element layers of those thicknesses are grown from the plate into the
-    fluid and split into triangles, as the pipeline's mesh does at the tissue–blood interface
+    ``wall_layers_mm``, thin element layers of those thicknesses are grown from the plate (and the
+    symmetry line upstream of it: netgen ends layers only on a boundary that leads into the fluid)
+    and split into triangles, as the pipeline's mesh does at the tissue–blood interface
     (rfasim.geometry.meshing)."""
     mm = 1e-3
     g = geometry
