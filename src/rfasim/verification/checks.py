@@ -372,8 +372,8 @@ def spreading_resistance() -> list[Check]:
     for preset, order in (("coarse", 1), ("medium", 1), ("coarse", 2)):
         scenario = build_scenario(overrides={"mesh": {"resolution": preset, "element_order": order}})
         sigma = scenario.materials.blood.conductivity_at_body_temperature
-        for robin in (None, scenario.electrical.si("external_resistance_ohm_m2")):
-            result = resistance(scenario, sigma, robin=robin)
+        robins = (None, scenario.electrical.si("external_resistance_ohm_m2"))
+        for robin, result in zip(robins, resistance(scenario, sigma, robins)):
             boundary = "grounded ball" if robin is None else "Robin condition"
             source = "(1/a − 1/b)/(4πσ)" + ("" if robin is None else " + R_ext/(4πb²)")
             checks.append(Check(section, f"V/I, P{order}, {preset} preset ({result.elements} elements), {boundary}",

@@ -16,6 +16,7 @@ discretisation error of the spreading resistance the pipeline's impedance is mad
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import ngsolve as ng
@@ -53,19 +54,24 @@ def sphere_in_ball_mesh(scenario: Scenario, outer_radius: float) -> ng.Mesh:
     return mesh
 
 
-def spreading_resistance(scenario: Scenario, conductivity: float, robin: float | None = None,
-                         outer_radius: float | None = None) -> SpreadingResistance:
-    """V/I of the tip sphere at the scenario's mesh preset and element order, grounded at the
-    outer radius (default: the domain radius) or, with ``robin`` [Ω·m²], behind the Robin condition."""
+def spreading_resistance(scenario: Scenario, conductivity: float, robins: Sequence[float | None] = (None,),
+                         outer_radius: float | None = None) -> list[SpreadingResistance]:
+    """V/I of the tip sphere at the scenario's mesh preset and element order, on one mesh, for each
+    of ``robins``: None grounds the outer radius (default: the domain radius), a value R_ext
+    [Ω·m²] puts the Robin condition there."""
     b = outer_radius or scenario.domain.si("radius_mm")
     a = scenario.catheter.si("diameter_mm") / 2
     mesh = sphere_in_ball_mesh(scenario, b)
     order = scenario.mesh.element_order
-    if robin is None:
-        solver = PotentialSolver(mesh, order, "electrode", "outer", NO_BOUNDARY, external_resistance=1.0)
-        exact = (1 / a - 1 / b) / (4 * math.pi * conductivity)
-    else:
-        solver = PotentialSolver(mesh, order, "electrode", NO_BOUNDARY, "outer", external_resistance=robin)
-        exact = (1 / a - 1 / b) / (4 * math.pi * conductivity) + robin / (4 * math.pi * b * b)
-    state = solver.solve_at_power(ng.CF(conductivity), 1.0)
-    return SpreadingResistance(state.impedance, exact, mesh.ne)
+    grounded = (1 / a - 1 / b) / (4 * math.pi * conductivity)
+    results = []
+    for robin in robins:
+        if robin is None:
+            solver = PotentialSolver(mesh, order, "electrode", "outer", NO_BOUNDARY, external_resistance=1.0)
+            exact = grounded
+        else:
+            solver = PotentialSolver(mesh, order, "electrode", NO_BOUNDARY, "outer", external_resistance=robin)
+            exact = grounded + robin / (4 * math.pi * b * b)
+        state = solver.solve_at_power(ng.CF(conductivity), 1.0)
+        results.append(SpreadingResistance(state.impedance, exact, mesh.ne))
+    return results
