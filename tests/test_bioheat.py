@@ -99,11 +99,11 @@ def test_implicit_euler_with_lagged_coefficients_is_first_order_in_time():
     # halving Δt must halve it (a coefficient frozen at T⁰ or a source at the old time level
     # changes the error's limit or its order)
     from rfasim.verification.checks import TIME_ORDER_SLACK, TIME_STEPS
-    from rfasim.verification.mms import heat_time_error, time_rates
+    from rfasim.verification.mms import heat_time_error, observed_orders
 
     errs = [heat_time_error(dt) for dt in TIME_STEPS]
     assert errs[0] > errs[1] > errs[2] > 0
-    assert time_rates(TIME_STEPS, errs)[-1] == pytest.approx(1.0, abs=TIME_ORDER_SLACK)
+    assert observed_orders(TIME_STEPS, errs)[-1] == pytest.approx(1.0, abs=TIME_ORDER_SLACK)
 
 
 def test_supg_and_the_residual_crosswind_term_converge_when_advection_dominates():

@@ -132,10 +132,10 @@ def heat_time_convergence() -> list[Check]:
     temperature-dependent ρc = 2 (1 + 0.3 T) and k = (1 + x² + yz/2)(1 + 0.5 T), lagged at Tⁿ as in
     the pipeline; P3 on a fixed mesh (h 0.2), Δt = 0.2, 0.1, 0.05: implicit Euler with lagged
     coefficients is first order, so the L2 error at t = 1 must fall at order 1 ± 0.1."""
-    from rfasim.verification.mms import heat_time_error, time_rates
+    from rfasim.verification.mms import heat_time_error, observed_orders
 
     errs = [heat_time_error(dt) for dt in TIME_STEPS]
-    observed = time_rates(TIME_STEPS, errs)
+    observed = observed_orders(TIME_STEPS, errs)
     section = "Heat: manufactured solution in time (temperature-dependent ρc and k)"
     levels = " / ".join(f"{e:.3g}" for e in errs)
     return [Check(section, f"order in Δt, {TIME_STEPS[-2]:g} → {TIME_STEPS[-1]:g} (L2 errors {levels})",

@@ -47,11 +47,23 @@ def errors(mesh: ng.Mesh, uh: ng.GridFunction, exact: ng.CoefficientFunction, or
     return l2, h1
 
 
+def observed_orders(steps, errs) -> np.ndarray:
+    """log(e₂/e₁) / log(s₂/s₁) between consecutive levels of a step size s (h or Δt)."""
+    s, e = np.asarray(steps, dtype=float), np.asarray(errs)
+    return np.log(e[1:] / e[:-1]) / np.log(s[1:] / s[:-1])
+
+
 def rates(sizes: list[int], errs: list[float]) -> np.ndarray:
     """Observed orders with h ~ ndof^(-1/3)."""
-    h = np.asarray(sizes, dtype=float) ** (-1 / 3)
-    e = np.asarray(errs)
-    return np.log(e[1:] / e[:-1]) / np.log(h[1:] / h[:-1])
+    return observed_orders(np.asarray(sizes, dtype=float) ** (-1 / 3), errs)
+
+
+def _march(solver, temperature: ng.GridFunction, time: ng.Parameter, steps: int, dt: float, source, exact) -> ng.GridFunction:
+    """``steps`` implicit Euler steps of ``dt`` from ``temperature``, the time Parameter at each new level."""
+    for n in range(1, steps + 1):
+        time.Set(n * dt)
+        temperature = solver.step(temperature, dt, source, exact)
+    return temperature
 
 
 @dataclass(frozen=True)
@@ -112,9 +124,7 @@ def heat_error(h: float, order: int, advected: bool = False, steps: int = 2, dt:
         source = source + HEAT_CAPACITY * amplitude * (velocity * gradient(HEAT_SHAPE))
     temperature = solver.new_field(0.0)
     temperature.Set(exact)
-    for n in range(1, steps + 1):
-        time.Set(n * dt)
-        temperature = solver.step(temperature, dt, source, exact)
+    temperature = _march(solver, temperature, time, steps, dt, source, exact)
     return solver.space.ndof, errors(mesh, temperature, exact, order)
 
 
@@ -148,17 +158,8 @@ def heat_time_error(dt: float, order: int = 3, h: float = 0.2) -> float:
     source = heat_capacity(exact) * rate - divergence(conductivity(exact) * gradient(exact))
     temperature = solver.new_field(0.0)
     temperature.Set(exact)
-    steps = round(TIME_END / dt)
-    for n in range(1, steps + 1):
-        time.Set(n * dt)
-        temperature = solver.step(temperature, dt, source, exact)
+    temperature = _march(solver, temperature, time, round(TIME_END / dt), dt, source, exact)
     return math.sqrt(ng.Integrate((temperature - exact) ** 2, mesh, order=2 * order + 4))
-
-
-def time_rates(steps: tuple[float, ...], errs: list[float]) -> np.ndarray:
-    """Observed orders in Δt between consecutive levels."""
-    dt, e = np.asarray(steps), np.asarray(errs)
-    return np.log(e[1:] / e[:-1]) / np.log(dt[1:] / dt[:-1])
 
 
 def convergence(error, sizes: tuple[float, ...], order: int, **options) -> Convergence:
