@@ -132,7 +132,8 @@ class HeatSolver:
         self.shock_capturing_length = shock_capturing_length
         #: its strength: "advective" ρc|w·∇Tⁿ|, or "residual" |Rⁿ| (see _crosswind_diffusion)
         self.shock_capturing_form = shock_capturing_form
-        self._residual_form = velocity is not None and stabilised and shock_capturing > 0 and shock_capturing_form == "residual"
+        self._residual_form = (velocity is not None and stabilised and shock_capturing > 0
+                               and shock_capturing_form == "residual")
         if self._residual_form:
             self._before = ng.GridFunction(self.space, "temperature before the lagged one")
             self._inverse_previous_dt = ng.Parameter(0.0)
@@ -148,7 +149,8 @@ class HeatSolver:
         region = None if advected_region is None else mesh.Materials(advected_region)
         self._dx_advected = ng.dx(bonus_intorder=bonus, definedon=region)
         self._element_coefficients: list[tuple[ng.GridFunction, ng.CoefficientFunction]] = []
-        self._gradient_length: GradientDirectionLength | None = None  # built with the shock capturing
+        crosswind = self._advects_stabilised and shock_capturing > 0
+        self._gradient_length = GradientDirectionLength(mesh) if crosswind and shock_capturing_length == "gradient" else None
         self._rho_c = heat_capacity(self.lagged)
         self._k = conductivity(self.lagged)
         self._tau = self._element_constant(self._supg_weight()) if self._advects_stabilised else ng.CF(0.0)
@@ -182,10 +184,7 @@ class HeatSolver:
             time_rate = (self.lagged - self._before) * self._inverse_previous_dt
             residual = ng.sqrt((self._rho_c * (time_rate + w * gradient) - self._lagged_source) ** 2 + 1e-30)
             strength = ng.IfPos(residual - strength, strength, residual)
-        h = ng.specialcf.mesh_size
-        if self.shock_capturing_length == "gradient":
-            self._gradient_length = GradientDirectionLength(self.mesh)
-            h = self._gradient_length.field
+        h = ng.specialcf.mesh_size if self._gradient_length is None else self._gradient_length.field
         return self.shock_capturing * switch * h * strength / norm
 
     def _bilinear_form(self) -> ng.BilinearForm:
