@@ -1,6 +1,7 @@
-"""`rfasim study` on dask.distributed: a tiny coarse study on a LocalCluster of two worker
-processes, a worker killed mid-study, a genuinely failing case, reruns that reuse every finished
-case, and bad study files (exit 2, one line, nothing written).
+"""`rfasim study` on dask.distributed: a tiny coarse study run through `--scheduler` on a
+LocalCluster whose worker process is killed at a time step of a case, a genuinely failing case,
+reruns that reuse every finished case (and one on the CLI's own two-worker cluster after a source
+change), and bad study files (exit 2, one line, nothing written).
 
 The study shares one base: a coarse mesh, 2 s of RF and 1 s of relaxation, a domain of radius
 10.5 mm and a 12 mm long electrode. Upright (0°, 30°) that electrode fits; lying flat (90°) it
@@ -16,7 +17,6 @@ import os
 import re
 import signal
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +24,8 @@ import pytest
 from typer.testing import CliRunner
 
 from rfasim.study import (
-    CASE_FILES, EXIT_CASES_FAILED, PLANE_FILE, case_folder, case_key, dask_client, is_complete, load_study, study_from_data,
+    CASE_FILES, EXIT_CASES_FAILED, PLANE_FILE, PROGRESS_TOPIC, case_folder, case_key, dask_client, is_complete, load_study,
+    run_case, study_from_data,
 )
 
 from rfasim.cli import app
@@ -64,53 +65,67 @@ def snapshot(folder: Path) -> dict[str, tuple[int, int]]:
     return {str(p.relative_to(folder)): (p.stat().st_ino, p.stat().st_mtime_ns) for p in folder.rglob("*") if p.is_file()}
 
 
-class WorkerKiller(threading.Thread):
-    """Once a first case folder is complete, SIGKILL a worker process that is running a task."""
+class StepKiller(threading.Thread):
+    """SIGKILLs the worker running a case at a time step of that case, once another case is complete.
 
-    def __init__(self, out: Path, study) -> None:
+    The running cases report every electro-thermal step on PROGRESS_TOPIC; the first report of a
+    step before the last one (so the case still has work left) that arrives while some case
+    folder is complete picks the victim. On a single worker the cases run one after the other,
+    so that is the second case's first step: the kill is decided by the study's own progress,
+    not by a timer."""
+
+    def __init__(self, client, out: Path, study) -> None:
         super().__init__(daemon=True)
-        self.out, self.study = out, study
+        self.client, self.out, self.study = client, out, study
         self.ok_keys = {c.key for c in study.cases if c.angle_deg < 90}
+        self.pids = client.run(os.getpid)  # worker address -> process id
         self.finished_before_kill: dict[str, dict] = {}
+        self.victim: str | None = None
         self.killed: tuple[str, list] | None = None
         self.error: BaseException | None = None
+        self._due = threading.Event()
+        client.subscribe_topic(PROGRESS_TOPIC, self._on_progress)
+
+    def _on_progress(self, event) -> None:
+        _, message = event
+        if self.victim is not None or message.get("phase") != "electro-thermal" or message["t"] >= message["t_end"]:
+            return
+        complete = [c for c in self.study.cases if is_complete(case_folder(self.out, c.key), c.scenario_json)]
+        if complete:
+            self.finished_before_kill = {c.key: snapshot(case_folder(self.out, c.key)) for c in complete}
+            self.victim = message["key"]
+            self._due.set()
 
     def run(self) -> None:
-        from distributed import default_client
-
         try:
-            deadline = time.monotonic() + 240
-            while time.monotonic() < deadline and self.killed is None:
-                complete = [c for c in self.study.cases if is_complete(case_folder(self.out, c.key), c.scenario_json)]
-                if complete:
-                    client = default_client()  # the CLI's client (set as default on creation)
-                    busy = {address: keys for address, keys in client.processing().items() if keys}
-                    if busy:
-                        self.finished_before_kill = {c.key: snapshot(case_folder(self.out, c.key)) for c in complete}
-                        # rather a worker running a case that will succeed: that case must then still finish
-                        fine = [a for a, keys in busy.items() if any(k.removeprefix("rfasim-case-") in self.ok_keys for k in keys)]
-                        address = (fine or list(busy))[0]
-                        keys = busy[address]
-                        pid = client.run(os.getpid, workers=[address])[address]
-                        os.kill(pid, signal.SIGKILL)
-                        self.killed = (address, list(keys))
-                        return
-                time.sleep(0.2)
+            if not self._due.wait(timeout=300):
+                raise TimeoutError("no case reported a step while another case was complete")
+            task = f"rfasim-case-{self.victim}"
+            running = [address for address, keys in self.client.processing().items() if task in keys]
+            if not running:
+                raise RuntimeError(f"{task} reported a step but no worker is processing it")
+            os.kill(self.pids[running[0]], signal.SIGKILL)
+            self.killed = (running[0], [task])
         except BaseException as error:  # noqa: BLE001 - reported by the test
             self.error = error
 
 
 @pytest.fixture(scope="module")
 def killed_study(tmp_path_factory):
-    """Three cases (0°, 30°, 90°) with `rfasim study --workers 2`; a worker dies mid-study."""
+    """Three cases (0°, 30°, 90°) with `rfasim study --scheduler` on a one-worker LocalCluster;
+    the worker is killed during the second case."""
+    from distributed import Client, LocalCluster
+
     folder = tmp_path_factory.mktemp("study")
     path = study_file(folder, "[0, 30, 90]")
     out = folder / "out"
     study = load_study(path)
-    killer = WorkerKiller(out, study)
-    killer.start()
-    result = runner.invoke(app, ["study", str(path), "--workers", "2", "--out", str(out)])
-    killer.join(timeout=5)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        killer = StepKiller(client, out, study)
+        killer.start()
+        result = runner.invoke(app, ["study", str(path), "--scheduler", cluster.scheduler_address, "--out", str(out)])
+        killer.join(timeout=5)
     return {"folder": folder, "out": out, "study": study, "result": result, "killer": killer}
 
 
@@ -185,6 +200,23 @@ def test_killed_worker_loses_and_recomputes_no_finished_case(killed_study):
         assert rows[key]["status"] == ("ok" if key in killer.ok_keys else "failed")
     ok = [row for row in rows.values() if row["status"] == "ok"]
     assert len(ok) == 2 and all(is_complete(case_folder(out, r["key"]), case_folder(out, r["key"]).joinpath("config.json").read_text()) for r in ok)
+
+
+def test_a_rescheduled_task_of_a_finished_case_returns_it_without_simulating(killed_study, monkeypatch):
+    """What dask does when a worker dies holding a finished case's result: it runs the task again.
+    The task finds the folder complete and returns the stored summary."""
+    out, study = killed_study["out"], killed_study["study"]
+    case = study.cases[0]
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("a complete case was simulated again")
+
+    monkeypatch.setattr("rfasim.pipeline.run_scenario", no_simulation)
+    before = snapshot(case_folder(out, case.key))
+    result = run_case(case.scenario_json, str(case_folder(out, case.key)))
+    assert result["status"] == "ok" and result["computed"] is False
+    assert result["summary"] == json.loads((case_folder(out, case.key) / "summary.json").read_text())
+    assert snapshot(case_folder(out, case.key)) == before
 
 
 def test_rerun_recomputes_nothing(killed_study, monkeypatch):
