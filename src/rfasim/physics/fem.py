@@ -21,6 +21,48 @@ def free_mask(bits: ng.BitArray) -> np.ndarray:
     return np.array(list(bits), dtype=bool)
 
 
+class SuperLUInverse(ng.BaseMatrix):
+    """Sparse LU (SciPy's SuperLU) of ``matrix`` on ``freedofs``, applied as an NGSolve operator
+    (zero on the other dofs). Fill-reducing ordering on the pattern of A + Aᵀ with diagonal
+    pivots preferred (threshold 0.01): the operator has a symmetric pattern and a positive
+    diagonal (the flow's momentum operator: mass, viscosity, SUPG, PSPG in the pressure block;
+    the advected heat operator: mass, conduction, SUPG). On the flow's matrices it factorises
+    about as fast as UMFPACK and solves 3–4× faster (docs/flow.md); on the coarse advected heat
+    matrix it factorises 10× and solves 13× faster (BENCHMARKS.md)."""
+
+    def __init__(self, matrix: ng.BaseMatrix, freedofs):
+        super().__init__()
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.linalg import splu
+
+        values, columns, pointers = matrix.CSR()
+        full = csr_matrix((np.asarray(values), np.asarray(columns), np.asarray(pointers)), shape=(matrix.height, matrix.width))
+        self.free = np.flatnonzero(free_mask(freedofs))
+        self.n = matrix.height
+        self.lu = splu(full[self.free][:, self.free].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
+                       options={"SymmetricMode": True})
+
+    def Height(self) -> int:  # noqa: N802 (ngsolve.BaseMatrix interface)
+        return self.n
+
+    def Width(self) -> int:  # noqa: N802
+        return self.n
+
+    def IsComplex(self) -> bool:  # noqa: N802
+        return False
+
+    def CreateColVector(self):  # noqa: N802
+        return ng.BaseVector(self.n)
+
+    def CreateRowVector(self):  # noqa: N802
+        return ng.BaseVector(self.n)
+
+    def Mult(self, x, y) -> None:  # noqa: N802
+        out = y.FV().NumPy()
+        out[:] = 0.0
+        out[self.free] = self.lu.solve(x.FV().NumPy()[self.free])
+
+
 class ReusedFactorization:
     """Solves a sequence of systems A_n x = b_n whose matrices change slowly (coefficients lagged
     in temperature, or a lagged wind): the sparse direct factorization of an earlier A
@@ -32,7 +74,7 @@ class ReusedFactorization:
     what that factorization cost — total cost within a factor of two of the best refresh schedule
     without knowing how fast the matrices drift; the times are read from ``clock`` (seconds).
     ``factorise(matrix, freedofs)``: the direct solver (default: NGSolve's sparse Cholesky, or
-    UMFPACK when not symmetric)."""
+    :class:`SuperLUInverse` when not symmetric)."""
 
     def __init__(self, freedofs, symmetric: bool, tolerance: float = 1e-11, max_iterations: int = 25,
                  factorise: Callable[[ng.BaseMatrix, object], ng.BaseMatrix] | None = None, rent_or_buy: bool = False,
@@ -42,7 +84,7 @@ class ReusedFactorization:
         self.tolerance = tolerance
         self.max_iterations = max_iterations
         self.factorise = factorise or (
-            lambda matrix, free: matrix.Inverse(free, inverse="sparsecholesky" if symmetric else "umfpack")
+            (lambda matrix, free: matrix.Inverse(free, inverse="sparsecholesky")) if symmetric else SuperLUInverse
         )
         self.rent_or_buy = rent_or_buy
         self.clock = clock

@@ -45,7 +45,7 @@ from rfasim.geometry import names
 from rfasim.geometry.meshing import vertex_positions
 from rfasim.geometry.tissue import boundary_vertices
 
-from rfasim.physics.fem import ReusedFactorization, free_mask
+from rfasim.physics.fem import ReusedFactorization, SuperLUInverse, free_mask
 
 #: walls of the fluid (no slip); the channel inlet is a Dirichlet boundary too
 NO_SLIP = (names.TISSUE_TOP, names.ELECTRODE_BLOOD, names.SHAFT_BLOOD, names.BLOOD_TOP, names.IRRIGATION_WALL)
@@ -178,7 +178,8 @@ class StabilisedNavierStokes:
         if max_iterations <= 0:
             return None
         return ReusedFactorization(self.freedofs, symmetric=False, max_iterations=max_iterations,
-                                   tolerance=s.krylov_tolerance if tolerance is None else tolerance)
+                                   tolerance=s.krylov_tolerance if tolerance is None else tolerance,
+                                   factorise=lambda matrix, free: _factorise(matrix, free, s.factorization))
 
     def _step(self, inv_dt: float, linear: ReusedFactorization | None) -> ng.BaseVector:
         """The next Oseen / implicit-Euler iterate from :attr:`state` (wind and previous step);
@@ -315,50 +316,9 @@ class StabilisedNavierStokes:
         return np.array(force)
 
 
-class _SuperLUInverse(ng.BaseMatrix):
-    """Sparse LU (SciPy's SuperLU) of ``matrix`` on ``freedofs``, applied as an NGSolve operator
-    (zero on the other dofs). Fill-reducing ordering on the pattern of A + Aᵀ with diagonal
-    pivots preferred (threshold 0.01): the operator has a symmetric pattern and a positive
-    diagonal (mass, viscosity, SUPG; PSPG in the pressure block). Factorises about as fast as
-    UMFPACK (10 % faster over 17 coarse matrices), and its triangular solves, what each GMRes
-    iteration costs, are 3–4× faster (docs/flow.md)."""
-
-    def __init__(self, matrix: ng.BaseMatrix, freedofs):
-        super().__init__()
-        from scipy.sparse import csr_matrix
-        from scipy.sparse.linalg import splu
-
-        values, columns, pointers = matrix.CSR()
-        full = csr_matrix((np.asarray(values), np.asarray(columns), np.asarray(pointers)), shape=(matrix.height, matrix.width))
-        self.free = np.flatnonzero(free_mask(freedofs))
-        self.n = matrix.height
-        self.lu = splu(full[self.free][:, self.free].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
-                       options={"SymmetricMode": True})
-
-    def Height(self) -> int:  # noqa: N802 (ngsolve.BaseMatrix interface)
-        return self.n
-
-    def Width(self) -> int:  # noqa: N802
-        return self.n
-
-    def IsComplex(self) -> bool:  # noqa: N802
-        return False
-
-    def CreateColVector(self):  # noqa: N802
-        return ng.BaseVector(self.n)
-
-    def CreateRowVector(self):  # noqa: N802
-        return ng.BaseVector(self.n)
-
-    def Mult(self, x, y) -> None:  # noqa: N802
-        out = y.FV().NumPy()
-        out[:] = 0.0
-        out[self.free] = self.lu.solve(x.FV().NumPy()[self.free])
-
-
 def _factorise(matrix: ng.BaseMatrix, freedofs, method: str) -> ng.BaseMatrix:
     if method == "superlu":
-        return _SuperLUInverse(matrix, freedofs)
+        return SuperLUInverse(matrix, freedofs)
     return matrix.Inverse(freedofs, inverse=method)
 
 
