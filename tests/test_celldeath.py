@@ -21,8 +21,10 @@ from rfasim.physics.celldeath import (
     ONeillThreeState,
     advance,
     generator_exponential,
+    node_substeps,
     rate_matrix_from_rates,
     replay,
+    step_state,
     substeps_for,
 )
 
@@ -259,6 +261,48 @@ def test_rate_matrix_columns_sum_to_zero():
 )
 def test_substeps_for(dt, max_substep, expected):
     assert substeps_for(dt, max_substep) == expected
+
+
+def test_node_substeps_follow_the_hot_end_rate_by_hand():
+    # dt = 4 s, max_substep 0.05 s: at most 80 substeps; κ = 0.01
+    temperatures = np.array([37.0, 45.0, 62.0, 100.0])
+    start, end = temperatures, temperatures - 2.0  # cooling: the start is the hot end
+    state = ARRHENIUS.initial_state(4)
+    k1, k2, k3 = ARRHENIUS.rates(temperatures)
+    outflow = np.maximum(k1, k2 + k3)
+    wanted = np.clip(np.ceil(4.0 * outflow / 0.01), 1, 80)
+    expected = np.minimum(2 ** np.ceil(np.log2(wanted)), 80)
+    counts = node_substeps(ARRHENIUS, state, start, end, 4.0, 0.05, 0.01)
+    np.testing.assert_array_equal(counts, expected)
+    assert counts[0] <= 4 < counts[1] < counts[2] == counts[3] == 80  # body temperature: a few; 62 °C: capped
+    np.testing.assert_array_equal(node_substeps(ARRHENIUS, state, end, start, 4.0, 0.05, 0.01), counts)  # heating
+    np.testing.assert_array_equal(node_substeps(ARRHENIUS, state, start, end, 4.0, 0.05, 0.0), 80)
+
+
+@pytest.mark.parametrize("model", MODELS, ids=MODEL_IDS)
+def test_rate_adapted_substeps_keep_every_state_within_1e_4_of_the_fixed_ones(model):
+    """Heating for 30 s to 40-105 °C and cooling over 900 s in the protocol's growing steps (1 s,
+    4 s, up to 20 s), 200 nodes: the state of every node stays within 1e-4 of the fixed
+    0.05 s substeps while the nodes take together at least 5x fewer substeps."""
+    steps = np.concatenate([np.full(30, 1.0), np.full(15, 4.0), np.minimum(4.0 * 1.25 ** np.arange(1, 60), 20.0)])
+    times = np.concatenate([[0.0], np.cumsum(steps)])
+    times = times[times <= 930.0]
+    rng = np.random.default_rng(7)
+    peak = 40.0 + 65.0 * rng.random(200)
+    decay = 5.0 + 40.0 * rng.random(200)
+    shape = np.where(times[:, None] <= 30.0, np.sqrt(times[:, None] / 30.0), np.exp(-(times[:, None] - 30.0) / decay))
+    temperatures = BODY_TEMPERATURE_C + (peak - BODY_TEMPERATURE_C) * shape
+    fixed = replay(model, times, temperatures, 0.05)
+    adapted = replay(model, times, temperatures, 0.05, max_rate_step=0.01)
+    assert np.abs(adapted - fixed).max() <= 1e-4
+    assert np.ptp(fixed[:, DEAD]) > 0.4  # the history damages some nodes far more than others
+    state, adapted_work, fixed_work = model.initial_state(200), 0, 0
+    for k, dt in enumerate(np.diff(times)):
+        adapted_work += node_substeps(model, state, temperatures[k], temperatures[k + 1], dt, 0.05, 0.01).sum()
+        fixed_work += 200 * substeps_for(dt, 0.05)
+        state = step_state(model, state, temperatures[k], temperatures[k + 1], dt, 0.05, 0.01)
+    np.testing.assert_array_equal(state, adapted)
+    assert adapted_work * 5 <= fixed_work
 
 
 def test_advance_returns_new_array_and_validates_shapes():

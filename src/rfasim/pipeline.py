@@ -72,7 +72,7 @@ def replayed_state(scenario: Scenario, result: ElectroThermalResult, profile: st
     ``profile`` (:func:`rfasim.physics.celldeath.replay`, with the loop's substeps)."""
     config = scenario.cell_death.profile(profile)
     model = cell_death_model(config, scenario.thermal.body_temperature_c)
-    return replay(model, result.history_times, result.tissue_temperature_history, config.max_substep_s)
+    return replay(model, result.history_times, result.tissue_temperature_history, config.max_substep_s, config.max_rate_step)
 
 
 def damage_metrics(scenario: Scenario, tissue: TissueTopology, state: np.ndarray) -> LesionMetrics:

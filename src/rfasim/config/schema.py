@@ -335,6 +335,11 @@ class CellDeathConfig(Section):
     arrhenius: ArrheniusParameters = Field(default_factory=ArrheniusParameters)
     oneill: ONeillParameters = Field(default_factory=ONeillParameters)
     max_substep_s: float = quantity(0.05, "s", "choose (matches solve_ivp to 1e-4, tests)", "largest ODE substep", gt=0)
+    max_rate_step: float = quantity(
+        0.01, "1", "choose (every state within 1e-4 of max_substep_s substeps at every node, tests; BENCHMARKS.md)",
+        "largest rate × substep of a node: a node that barely reacts takes fewer substeps than max_substep_s "
+        "(rfasim.physics.celldeath.node_substeps; 0: max_substep_s everywhere)", ge=0,
+    )
 
     @model_validator(mode="after")
     def _profile_fits_model(self) -> "CellDeathConfig":

@@ -371,17 +371,55 @@ def advance(
     return current
 
 
+def node_substeps(
+    model: CellDeathModel, state: np.ndarray, t_start_c: np.ndarray, t_end_c: np.ndarray, dt: float,
+    max_substep: float, max_rate_step: float,
+) -> np.ndarray:
+    """Substeps of each node for a step ``dt`` (s): ``ceil(dt · λ / κ)``, rounded up to a power of
+    two and at most ``substeps_for(dt, max_substep)``, at least 1.
+
+    ``λ`` is the node's largest outflow rate ``max(p, q + r)`` (1/s) at the hotter end of the
+    step with the current ``state`` (the rates of both models grow with temperature), so
+    ``κ = max_rate_step`` bounds λ × substep: a node that barely reacts takes one substep, a
+    hot one as many as the fixed ``max_substep`` gives. ``max_rate_step = 0``: that fixed count
+    at every node. Powers of two keep the number of distinct counts, hence of vectorised
+    groups in :func:`step_state`, to a few.
+    """
+    fixed = substeps_for(dt, max_substep)
+    if not max_rate_step > 0.0:
+        return np.full(len(state), fixed, dtype=np.int64)
+    matrix = model.rate_matrix(np.maximum(t_start_c, t_end_c), state)
+    outflow = np.max(-matrix[:, [ALIVE, VULNERABLE], [ALIVE, VULNERABLE]], axis=1)
+    wanted = np.clip(np.ceil(dt * outflow / max_rate_step), 1.0, fixed)
+    return np.minimum(2 ** np.ceil(np.log2(wanted)), fixed).astype(np.int64)
+
+
+def step_state(
+    model: CellDeathModel, state: np.ndarray, t_start_c: np.ndarray, t_end_c: np.ndarray, dt: float,
+    max_substep: float, max_rate_step: float,
+) -> np.ndarray:
+    """One time step of every node (temperature linear from ``t_start_c`` to ``t_end_c``): the
+    nodes with the same :func:`node_substeps` count are advanced together by :func:`advance`."""
+    counts = node_substeps(model, state, t_start_c, t_end_c, dt, max_substep, max_rate_step)
+    following = np.empty_like(np.asarray(state, dtype=float))
+    for count in np.unique(counts):
+        nodes = counts == count
+        following[nodes] = advance(model, state[nodes], t_start_c[nodes], t_end_c[nodes], dt, int(count))
+    return following
+
+
 def replay(
     model: CellDeathModel, times: np.ndarray, temperatures_c: np.ndarray, max_substep: float,
-    state: np.ndarray | None = None,
+    max_rate_step: float = 0.0, state: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The state after a recorded temperature history, by :func:`advance` over each interval.
+    """The state after a recorded temperature history, by :func:`step_state` over each interval.
 
     ``times`` (s, shape ``(m + 1,)``, increasing) and ``temperatures_c`` (°C, shape
     ``(m + 1, n)``) are the nodal temperatures at the ends of the time steps, the first row at
-    ``times[0]``; each interval gets ``substeps_for(dt, max_substep)`` substeps, as the coupled
-    loop uses.  ``state`` defaults to ``model.initial_state(n)``.  The cell-death models do not
-    feed back into the temperature, so a history recorded once gives the lesion of any model.
+    ``times[0]``; each interval gets the substeps of :func:`node_substeps` (``max_substep``,
+    ``max_rate_step``), as the coupled loop uses.  ``state`` defaults to
+    ``model.initial_state(n)``.  The cell-death models do not feed back into the temperature,
+    so a history recorded once gives the lesion of any model.
     """
     times = np.asarray(times, dtype=float)
     temperatures_c = np.asarray(temperatures_c, dtype=float)
@@ -391,5 +429,5 @@ def replay(
         raise ValueError("times must not decrease")
     current = model.initial_state(temperatures_c.shape[1]) if state is None else state
     for k, dt in enumerate(np.diff(times)):
-        current = advance(model, current, temperatures_c[k], temperatures_c[k + 1], float(dt), substeps_for(float(dt), max_substep))
+        current = step_state(model, current, temperatures_c[k], temperatures_c[k + 1], float(dt), max_substep, max_rate_step)
     return current

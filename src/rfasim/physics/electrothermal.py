@@ -22,7 +22,7 @@ from rfasim.geometry.tissue import TissueTopology, boundary_vertices, region_ver
 from rfasim.materials import laws_by_subdomain
 from rfasim.physics.bioheat import HeatSolver
 from rfasim.physics.checkpoint import CheckpointStore, LoopState
-from rfasim.physics.celldeath import ArrheniusThreeState, CellDeathModel, ONeillThreeState, advance, substeps_for
+from rfasim.physics.celldeath import ArrheniusThreeState, CellDeathModel, ONeillThreeState, step_state
 from rfasim.physics.electrical import PotentialSolver, joule_heating
 from rfasim.physics.flow import AdvectingVelocity, FlowField, irrigation_rate_ml_min
 from rfasim.physics.ledger import EnergyLedger
@@ -231,8 +231,8 @@ class ElectroThermal:
             ledger = self.ledger.step(temperature, following, step.dt, source, solution)
             start = temperature.vec.FV().NumPy()[tissue_vertices]
             end = following.vec.FV().NumPy()[tissue_vertices]
-            substeps = substeps_for(step.dt, scenario.cell_death.max_substep_s)
-            loop.cell_state = advance(model, loop.cell_state, start, end, step.dt, substeps)
+            death = scenario.cell_death
+            loop.cell_state = step_state(model, loop.cell_state, start, end, step.dt, death.max_substep_s, death.max_rate_step)
             if not np.all(np.isfinite(loop.cell_state)):
                 raise SolverDivergence(f"t = {step.t_end:.2f} s: cell-death state became non-finite")
             loop.tissue_temperature_history.append(end.copy())
