@@ -179,7 +179,7 @@ class StabilisedNavierStokes:
             return None
         return ReusedFactorization(self.freedofs, symmetric=False, max_iterations=max_iterations,
                                    tolerance=s.krylov_tolerance if tolerance is None else tolerance,
-                                   factorise=lambda matrix, free: _factorise(matrix, free, s.factorization))
+                                   factorise=lambda matrix, free: sparse_factorisation(matrix, free, s.factorization))
 
     def _step(self, inv_dt: float, linear: ReusedFactorization | None) -> ng.BaseVector:
         """The next Oseen / implicit-Euler iterate from :attr:`state` (wind and previous step);
@@ -209,7 +209,7 @@ class StabilisedNavierStokes:
         r.data = rhs - matrix * solution
         assembled = time.perf_counter()
         if linear is None:
-            increment = _factorise(matrix, self.freedofs, self.settings.factorization) * r
+            increment = sparse_factorisation(matrix, self.freedofs, self.settings.factorization) * r
         else:  # the previous increment is the Krylov guess (consecutive steps of a smooth transient)
             increment = linear.solve(matrix, r, initial=self._increment)
         self._increment = increment.CreateVector()
@@ -316,7 +316,8 @@ class StabilisedNavierStokes:
         return np.array(force)
 
 
-def _factorise(matrix: ng.BaseMatrix, freedofs, method: str) -> ng.BaseMatrix:
+def sparse_factorisation(matrix: ng.BaseMatrix, freedofs, method: str) -> ng.BaseMatrix:
+    """The momentum solver's direct factorisation (``FlowSolverSettings.factorization``) on ``freedofs``."""
     if method == "superlu":
         return SuperLUInverse(matrix, freedofs)
     return matrix.Inverse(freedofs, inverse=method)
@@ -688,7 +689,7 @@ class IrrigationFlow:
             self._transient_solver = ReusedFactorization(
                 self.momentum.freedofs, symmetric=False, tolerance=settings.transient_krylov_tolerance,
                 max_iterations=settings.transient_krylov_max_iterations, rent_or_buy=settings.transient_rent_or_buy,
-                factorise=lambda matrix, free: _factorise(matrix, free, method))
+                factorise=lambda matrix, free: sparse_factorisation(matrix, free, method))
         return self._transient_solver
 
     def solve(self, irrigation_ml_min: float, settings: FlowSolverSettings = FlowSolverSettings(),

@@ -354,6 +354,55 @@ def flat_plate_nusselt() -> list[Check]:
     return checks
 
 
+def heated_sphere_nusselt() -> list[Check]:
+    """A heated sphere (the tip, d = 2.33 mm) in a uniform stream of blood at the pipeline's
+    0.5 m/s (Re 566, Pr 24; rfasim.verification.sphere): the mean Nusselt number of the heat
+    scheme in Stokes' analytic creeping flow against Acrivos & Goddard (the heat discretisation
+    alone), and in the pipeline's time-mean Navier–Stokes flow against Whitaker's correlation;
+    on the coarse and medium presets' electrode sizes, with and without FLAT_PLATE_LAYER_COUNT
+    wall layers on the sphere, with the configured shock capturing and without it."""
+    from rfasim.config import build_scenario
+    from rfasim.pipeline import flow_settings
+    from rfasim.verification import sphere
+
+    def variant(preset: str, layers: int, shock_capturing: float | None):
+        overrides = {"mesh": {"resolution": preset, "wall_layer_count": layers}}
+        if shock_capturing is not None:
+            overrides["thermal"] = {"shock_capturing": shock_capturing}
+        return build_scenario(overrides=overrides)
+
+    def describe(scenario, mesh) -> str:
+        layers = scenario.mesh.wall_layer_count
+        shock = "configured shock capturing" if scenario.thermal.shock_capturing else "no shock capturing"
+        return f"{scenario.mesh.resolution} electrode size ({mesh.ne} elements), {layers} wall layers, {shock}"
+
+    checks = []
+    section = "Convective heat transfer: heated sphere, Stokes flow (heat scheme alone)"
+    source = "Acrivos & Goddard 1965: 0.991 Pe^⅓ + 0.922"
+    for preset in ("coarse", "medium"):
+        for layers in (0, FLAT_PLATE_LAYER_COUNT):
+            mesh = sphere.sphere_mesh(variant(preset, layers, None))
+            for shock_capturing in (None, 0.0):
+                scenario = variant(preset, layers, shock_capturing)
+                expected = sphere.acrivos_goddard_nusselt(sphere.peclet_number(scenario))
+                result = sphere.sphere_nusselt(mesh, sphere.stokes_velocity(scenario), scenario, expected)
+                checks.append(Check(section, f"Nu / Nu_ref, {describe(scenario, mesh)}", result.ratio, 1.0,
+                                    NUSSELT_TOLERANCE, "within relative", "", source))
+    section = "Convective heat transfer: heated sphere, the pipeline's Navier–Stokes flow"
+    source = "Whitaker 1972: 2 + (0.4 Re^½ + 0.06 Re^⅔) Pr^0.4"
+    for layers in (0, FLAT_PLATE_LAYER_COUNT):
+        base = variant("medium", layers, None)
+        mesh = sphere.sphere_mesh(base)
+        flow = sphere.sphere_flow(mesh, base, flow_settings(base, later_phase=False))
+        for shock_capturing in (None, 0.0):
+            scenario = variant("medium", layers, shock_capturing)
+            result = sphere.sphere_nusselt(mesh, flow.velocity, scenario)
+            checks.append(Check(section, f"Nu / Nu_ref, {describe(scenario, mesh)}, drag coefficient "
+                                f"{flow.diagnostics['drag_coefficient']:.2f}", result.ratio, 1.0, NUSSELT_TOLERANCE,
+                                "within relative", "", source))
+    return checks
+
+
 #: the pipeline's spreading resistance within this fraction of the exact sphere's
 SPREADING_TOLERANCE = 0.02
 
@@ -562,6 +611,12 @@ OPEN_FAILURES: dict[str, str] = {
                           "At the default mesh's interface sizes (0.25–0.6 mm) the wall heat flux is 0.15 to 5.2 times the "
                           "boundary-layer value; with 4 layers (0.02–0.07 mm) within 10 % without shock capturing, +20 to "
                           "+39 % with it (docs/calibration.md)",
+    "heated_sphere_nusselt": "at the default mesh's electrode sizes (no wall layers) the sphere's heat transfer is "
+                             "12.6× (coarse) and 4.8× (medium) Acrivos & Goddard's in Stokes flow and 9.5× Whitaker's in "
+                             "the pipeline's flow (23× with the configured shock capturing); with 4 wall layers and no "
+                             "shock capturing the heat scheme is within 4 % in Stokes flow, and +27 % of Whitaker's in "
+                             "the Navier–Stokes flow (drag coefficient 0.69 against ~0.55: the flow is not converged); "
+                             "netgen grows no layers on the catheter (docs/calibration.md)",
 }
 
 #: the items that write figures or tables beside the report: they are given its folder
@@ -580,6 +635,7 @@ CHECKS: dict[str, Callable[[], list[Check]]] = {
     "hertz_contact": hertz_contact,
     "navier_stokes_benchmark": navier_stokes_benchmark,
     "flat_plate_nusselt": flat_plate_nusselt,
+    "heated_sphere_nusselt": heated_sphere_nusselt,
     "time_step_convergence": time_step_convergence,
     "mesh_convergence": mesh_convergence,
     "calibration_case": calibration_case,
