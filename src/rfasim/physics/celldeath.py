@@ -380,8 +380,8 @@ def node_substeps(
 
     ``λ`` is the node's largest outflow rate ``max(p, q + r)`` (1/s) at the hotter end of the
     step with the current ``state`` (the rates of both models grow with temperature), so
-    ``κ = max_rate_step`` bounds λ × substep: a node that barely reacts takes one substep, a
-    hot one as many as the fixed ``max_substep`` gives. ``max_rate_step = 0``: that fixed count
+    ``κ = max_rate_step`` bounds λ × substep: a node that barely reacts takes one or a few
+    substeps, a hot one as many as the fixed ``max_substep`` gives. ``max_rate_step = 0``: that fixed count
     at every node. Powers of two keep the number of distinct counts, hence of vectorised
     groups in :func:`step_state`, to a few.
     """

@@ -362,7 +362,6 @@ def heated_sphere_nusselt() -> list[Check]:
     on the coarse and medium presets' electrode sizes, with and without FLAT_PLATE_LAYER_COUNT
     wall layers on the sphere, with the configured shock capturing and without it."""
     from rfasim.config import build_scenario
-    from rfasim.pipeline import flow_settings
     from rfasim.verification import sphere
 
     def variant(preset: str, layers: int, shock_capturing: float | None):
@@ -391,15 +390,12 @@ def heated_sphere_nusselt() -> list[Check]:
     section = "Convective heat transfer: heated sphere, the pipeline's Navier–Stokes flow"
     source = "Whitaker 1972: 2 + (0.4 Re^½ + 0.06 Re^⅔) Pr^0.4"
     for layers in (0, FLAT_PLATE_LAYER_COUNT):
-        base = variant("medium", layers, None)
-        mesh = sphere.sphere_mesh(base)
-        flow = sphere.sphere_flow(mesh, base, flow_settings(base, later_phase=False))
-        for shock_capturing in (None, 0.0):
-            scenario = variant("medium", layers, shock_capturing)
-            result = sphere.sphere_nusselt(mesh, flow.velocity, scenario)
-            checks.append(Check(section, f"Nu / Nu_ref, {describe(scenario, mesh)}, drag coefficient "
-                                f"{flow.diagnostics['drag_coefficient']:.2f}", result.ratio, 1.0, NUSSELT_TOLERANCE,
-                                "within relative", "", source))
+        run = sphere.heated_sphere(variant("medium", layers, None), (None, 0.0))
+        for shock_capturing, result in run.results.items():
+            shock = "configured shock capturing" if shock_capturing else "no shock capturing"
+            checks.append(Check(section, f"Nu / Nu_ref, medium electrode size ({run.elements} elements), {layers} wall layers, "
+                                f"{shock}, drag coefficient {run.flow['drag_coefficient']:.2f}", result.ratio, 1.0,
+                                NUSSELT_TOLERANCE, "within relative", "", source))
     return checks
 
 
