@@ -323,6 +323,18 @@ def sparse_factorisation(matrix: ng.BaseMatrix, freedofs, method: str) -> ng.Bas
     return matrix.Inverse(freedofs, inverse=method)
 
 
+def transient_linear_solver(freedofs, settings: FlowSolverSettings) -> ReusedFactorization | None:
+    """The transient momentum steps' solver: one factorisation (``settings.factorization``)
+    reused as the GMRes preconditioner (``transient_krylov_*``, rent-or-buy refresh); None
+    (a fresh factorisation per step) when ``transient_krylov_max_iterations`` is 0."""
+    if settings.transient_krylov_max_iterations <= 0:
+        return None
+    method = settings.factorization
+    return ReusedFactorization(freedofs, symmetric=False, tolerance=settings.transient_krylov_tolerance,
+                               max_iterations=settings.transient_krylov_max_iterations, rent_or_buy=settings.transient_rent_or_buy,
+                               factorise=lambda matrix, free: sparse_factorisation(matrix, free, method))
+
+
 class _TetP1Operator:
     """Vectorised (numpy) assembly of the same P1/P1 SUPG/PSPG/LSIC Oseen operator on
     straight-sided tetrahedra, written into the values of an NGSolve matrix of ``space``.
@@ -682,14 +694,8 @@ class IrrigationFlow:
         self.projection = DivergenceFreeProjection(mesh, "|".join(NO_SLIP), method=settings.projection)
 
     def _transient_linear_solver(self, settings: FlowSolverSettings) -> ReusedFactorization | None:
-        if settings.transient_krylov_max_iterations <= 0:
-            return None
         if self._transient_solver is None:
-            method = settings.factorization
-            self._transient_solver = ReusedFactorization(
-                self.momentum.freedofs, symmetric=False, tolerance=settings.transient_krylov_tolerance,
-                max_iterations=settings.transient_krylov_max_iterations, rent_or_buy=settings.transient_rent_or_buy,
-                factorise=lambda matrix, free: sparse_factorisation(matrix, free, method))
+            self._transient_solver = transient_linear_solver(self.momentum.freedofs, settings)
         return self._transient_solver
 
     def solve(self, irrigation_ml_min: float, settings: FlowSolverSettings = FlowSolverSettings(),

@@ -58,8 +58,7 @@ from netgen.occ import Box, OCCGeometry, Pnt, Sphere, X
 from rfasim.config.schema import Scenario
 from rfasim.geometry.meshing import meshing_parameters, resolution_of, wall_layer_thicknesses
 from rfasim.physics.bioheat import HeatSolver
-from rfasim.physics.fem import ReusedFactorization
-from rfasim.physics.flow import DivergenceFreeProjection, FlowSolverSettings, StabilisedNavierStokes, sparse_factorisation
+from rfasim.physics.flow import DivergenceFreeProjection, FlowSolverSettings, StabilisedNavierStokes, transient_linear_solver
 
 #: Whitaker's sphere correlation Nu = 2 + (A Re^½ + B Re^⅔) Pr^C (Whitaker 1972; Incropera eq. 7.56)
 WHITAKER_CONDUCTION = 2.0
@@ -176,13 +175,7 @@ def sphere_flow(mesh: ng.Mesh, scenario: Scenario, settings: FlowSolverSettings)
     guess.components[0].Set(stream)
     fixed = ns.fixed_dofs()
     guess.vec.FV().NumPy()[fixed] = ns.boundary.vec.FV().NumPy()[fixed]
-    method = settings.factorization
-    linear = None
-    if settings.transient_krylov_max_iterations > 0:
-        linear = ReusedFactorization(ns.freedofs, symmetric=False, tolerance=settings.transient_krylov_tolerance,
-                                     max_iterations=settings.transient_krylov_max_iterations,
-                                     rent_or_buy=settings.transient_rent_or_buy,
-                                     factorise=lambda matrix, free: sparse_factorisation(matrix, free, method))
+    linear = transient_linear_solver(ns.freedofs, settings)
     if settings.mode == "transient_mean":
         info = ns.transient(settings.time_step_s, settings.steps, initial=guess, average_steps=settings.average_steps,
                             linear=linear)
