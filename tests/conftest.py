@@ -7,7 +7,7 @@ import functools
 import ngsolve as ng
 import pytest
 
-from rfasim.geometry.meshing import generate_mesh
+from rfasim.geometry.meshing import MeshedDomain, generate_mesh
 from rfasim.verification.checks import coarse_scenario
 
 ng.SetNumThreads(2)
@@ -24,8 +24,15 @@ def scenario(**sections):
 
 
 @functools.lru_cache(maxsize=None)
+def meshed_at(angle: float = 0.0, direction: str = "downstream") -> MeshedDomain:
+    """The coarse meshed geometry of :func:`scenario` at a tilt (built once per session and
+    shared by every module that needs it: meshing takes ~10 s)."""
+    with ng.TaskManager():
+        return generate_mesh(scenario(placement={"angle_deg": angle, "tilt_direction": direction}))
+
+
 def _mesh(angle: float, direction: str) -> ng.Mesh:
-    return generate_mesh(scenario(placement={"angle_deg": angle, "tilt_direction": direction})).mesh
+    return meshed_at(angle, direction).mesh
 
 
 @pytest.fixture(scope="session")

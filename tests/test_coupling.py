@@ -10,11 +10,10 @@ import numpy as np
 import pytest
 
 from rfasim.geometry import names
-from rfasim.geometry.meshing import generate_mesh
 from rfasim.physics.electrothermal import ElectroThermal
 from rfasim.physics.flow import FlowSolverSettings, solve_flow
 from rfasim.pipeline import irrigation_phases, measure
-from tests.conftest import SHORT_PROTOCOL, scenario
+from tests.conftest import SHORT_PROTOCOL, meshed_at, scenario
 
 #: whole coarse simulations or solver runs: skipped by the quick development subset (README)
 pytestmark = pytest.mark.slow
@@ -25,15 +24,9 @@ RF_ONLY = SHORT_PROTOCOL | {"relaxation_s": 0.0}
 
 
 @functools.lru_cache(maxsize=None)
-def _meshed():
-    with ng.TaskManager():
-        return generate_mesh(scenario())
-
-
-@functools.lru_cache(maxsize=None)
 def _ablation(irrigation: float | None):
     """3 s of RF at 30 W with still blood (None) or blood flow and ``irrigation`` mL/min."""
-    meshed = _meshed()
+    meshed = meshed_at()
     mesh = meshed.mesh
     if irrigation is None:
         sc, flow = scenario(protocol=RF_ONLY, flow={"model": "still"}), {}
@@ -103,7 +96,7 @@ def test_blood_stream_narrows_the_surface_lesion():
 
 
 def test_the_saline_channel_starts_at_the_saline_temperature_only_with_flow():
-    mesh = _meshed().mesh
+    mesh = meshed_at().mesh
     with ng.TaskManager():
         flowing = ElectroThermal(mesh, scenario(), {0.0: None}).initial_temperature()
         still = ElectroThermal(mesh, scenario(flow={"model": "still"})).initial_temperature()

@@ -9,7 +9,6 @@ import ngsolve as ng
 import numpy as np
 import pytest
 
-from rfasim.geometry.meshing import generate_mesh
 from rfasim.physics.flow import (
     SCHAEFER_TUREK_2D1,
     FlowSolverSettings,
@@ -26,7 +25,7 @@ QUICK = FlowSolverSettings(max_iterations=3)
 #: a short transient mean: mass conservation does not depend on the window either
 QUICK_MEAN = FlowSolverSettings(mode="transient_mean", steps=3, average_steps=2)
 from rfasim.verification.checks import mass_balance_checks
-from tests.conftest import scenario
+from tests.conftest import meshed_at, scenario
 
 #: whole coarse simulations or solver runs: skipped by the quick development subset (README)
 pytestmark = pytest.mark.slow
@@ -50,12 +49,8 @@ def test_the_stabilised_p1_flow_has_the_benchmark_drag():
     assert abs(result["lift"]) < 2 * SCHAEFER_TUREK_2D1["lift"]
 
 
-@functools.lru_cache(maxsize=None)
 def _catheter():
-    sc = scenario()
-    with ng.TaskManager():
-        meshed = generate_mesh(sc)
-    return sc, meshed
+    return scenario(), meshed_at()
 
 
 @functools.lru_cache(maxsize=None)

@@ -116,10 +116,10 @@ def test_tilted_catheter_keeps_its_parts(mesh_at):
 
 
 def test_tilt_leans_the_shaft_downstream(mesh_at):
-    mesh = mesh_at(45.0, "downstream")
+    mesh = mesh_at(30.0, "downstream")
     centroid_x = ng.Integrate(ng.x, mesh, definedon=mesh.Materials(names.SHAFT)) / volume(mesh, names.SHAFT)
     assert centroid_x > 5 * MM
-    mirrored = mesh_at(45.0, "upstream")
+    mirrored = mesh_at(30.0, "upstream")
     centroid_mirror = ng.Integrate(ng.x, mirrored, definedon=mirrored.Materials(names.SHAFT)) / volume(mirrored, names.SHAFT)
     assert centroid_mirror == pytest.approx(-centroid_x, rel=0.01)
 

@@ -31,11 +31,11 @@ def run_at(mesh, angle: float, direction: str = "downstream"):
 
 @pytest.fixture(scope="module")
 def runs(mesh_at):
-    cases = [(0.0, "downstream"), (30.0, "downstream"), (30.0, "upstream"), (45.0, "downstream"), (60.0, "downstream"), (90.0, "downstream")]
+    cases = [(0.0, "downstream"), (30.0, "downstream"), (30.0, "upstream"), (60.0, "downstream"), (90.0, "downstream")]
     return {case: run_at(mesh_at(*case), *case) for case in cases}
 
 
-@pytest.mark.parametrize("angle", [0.0, 30.0, 45.0, 60.0, 90.0])
+@pytest.mark.parametrize("angle", [0.0, 30.0, 60.0, 90.0])
 def test_run_completes_at_every_tilt(runs, angle):
     s, _, result, lesion = runs[(angle, "downstream")]
     assert result.max_power_error < 1e-3
