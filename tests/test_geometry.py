@@ -153,3 +153,37 @@ def test_wall_layers_that_netgen_cannot_grow_are_reported_in_one_line():
     from rfasim.geometry.meshing import MeshGenerationError, generate_mesh
     with pytest.raises(MeshGenerationError, match="mesh.wall_layer_count = 4 wall layers"):
         generate_mesh(scenario(mesh={"resolution": "coarse", "wall_layer_count": 4}, placement={"angle_deg": 30.0}))
+
+
+def _surface_triangles(mesh: ng.Mesh, name: str) -> tuple[list[float], list[float]]:
+    """Areas [m²] and centroid distances from the axis [m] of the flat triangles of ``name``."""
+    points = mesh.ngmesh.Coordinates()
+    areas, radii = [], []
+    for element in mesh.Elements(ng.BND):
+        if element.mat == name:
+            a, b, c = (points[v.nr] for v in element.vertices)
+            cross = [(b[1] - a[1]) * (c[2] - a[2]) - (b[2] - a[2]) * (c[1] - a[1]),
+                     (b[2] - a[2]) * (c[0] - a[0]) - (b[0] - a[0]) * (c[2] - a[2]),
+                     (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])]
+            areas.append(math.hypot(*cross) / 2)
+            radii.append(math.hypot((a[0] + b[0] + c[0]) / 3, (a[1] + b[1] + c[1]) / 3))
+    return areas, radii
+
+
+def test_wall_refinement_quarters_the_washed_wall_triangles_near_the_tip_and_keeps_the_geometry(coarse_mesh):
+    from rfasim.geometry.meshing import generate_mesh
+    refined = generate_mesh(scenario(mesh={"wall_refinement_levels": 1})).mesh
+    for name in VERTICAL_AREAS:
+        assert area(refined, name) == pytest.approx(VERTICAL_AREAS[name], rel=0.01), name
+    for name in VERTICAL_VOLUMES:
+        assert volume(refined, name) == pytest.approx(VERTICAL_VOLUMES[name], rel=0.01), name
+    # the whole electrode lies within the refinement radius: each of its blood-side triangles
+    # is split into four
+    before, _ = _surface_triangles(coarse_mesh, names.ELECTRODE_BLOOD)
+    after, _ = _surface_triangles(refined, names.ELECTRODE_BLOOD)
+    assert len(after) == 4 * len(before)
+    # far from the tip (beyond twice the 4.5 mm radius) the tissue surface is not refined to the
+    # wall level: only netgen's conformity closure bisects some of its triangles (168 → 390)
+    far_before = [a for a, r in zip(*_surface_triangles(coarse_mesh, names.TISSUE_TOP)) if r > 9 * MM]
+    far_after = [a for a, r in zip(*_surface_triangles(refined, names.TISSUE_TOP)) if r > 9 * MM]
+    assert len(far_after) < 2.5 * len(far_before)

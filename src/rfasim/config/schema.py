@@ -408,12 +408,34 @@ class MeshConfig(Section):
         1.5, "1", "docs/validation.md (heated flat plate)", "thickness ratio of consecutive wall layers", ge=1.0, le=3.0,
     )
 
+    wall_refinement_levels: int = option(
+        0, "levels of local bisection of the blood elements at the walls the blood washes near the tip (electrode, "
+        "shaft, pores and tissue surface within mesh.wall_refinement_radius_mm of the tip, rfasim.geometry.meshing"
+        ".refine_walls): each level halves "
+        "the element size in a band half as thick as the level before. At the medium electrode size the heated "
+        "sphere's Nusselt number in Stokes flow without shock capturing is 4.8× its reference with none, 2.5× with 1, "
+        "1.4× with 2 (docs/validation.md); expensive: netgen's conformity closure also bisects part of the far field",
+        source="docs/validation.md",
+    )
+    wall_refinement_band_mm: float = quantity(
+        0.6, "mm", "docs/validation.md (heated sphere)",
+        "the blood elements with a vertex within this distance of a washed wall are bisected at the first wall "
+        "refinement level (half of it at the second, …); scaled by mesh.size_factor", gt=0, le=5.0,
+    )
+    wall_refinement_radius_mm: float = quantity(
+        4.5, "mm", "choose: the 30 W / 30 s lesion's surface radius is below ~4 mm (paper Table 2 widths); a 3.5 mm "
+        "electrode lying flat reaches ~4 mm from the tip centre",
+        "the wall refinement acts on the washed walls within this distance of the tip sphere's centre", gt=0, le=20.0,
+    )
+
     @model_validator(mode="after")
     def _orders(self) -> "MeshConfig":
         if not 1 <= self.element_order <= 3 or not 1 <= self.geometry_order <= 3:
             raise ValueError("mesh.element_order and mesh.geometry_order must be 1, 2 or 3")
         if not 0 <= self.wall_layer_count <= 12:
             raise ValueError("mesh.wall_layer_count must be between 0 and 12")
+        if not 0 <= self.wall_refinement_levels <= 3:
+            raise ValueError("mesh.wall_refinement_levels must be between 0 and 3")
         return self
 
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass, replace
 
 import ngsolve as ng
 import numpy as np
+from scipy.spatial import cKDTree
 from netgen.meshing import BoundaryLayerParameters, MeshingParameters, MeshingStep, NgException
 from netgen.occ import OCCGeometry
 
@@ -173,8 +174,37 @@ def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
         ngmesh.Split2Tets()
     name_boundaries(ngmesh, scenario)
     mesh = ng.Mesh(ngmesh)
+    refine_walls(mesh, scenario, catheter.tip_centre)
     mesh.Curve(scenario.mesh.geometry_order)
     return MeshedDomain(mesh, indentation, catheter.tip_centre, catheter.axis)
+
+
+#: the walls washed by blood, whose thermal boundary layer (~0.05–0.1 mm at blood's Pr ≈ 24 and
+#: the catheter's Re ≈ 570) the wall refinement resolves
+WASHED_WALLS = (names.ELECTRODE_BLOOD, names.SHAFT_BLOOD, names.PORE_OUTLET, names.TISSUE_TOP)
+
+
+def refine_walls(mesh: ng.Mesh, scenario: Scenario, tip: tuple[float, float, float],
+                 walls: tuple[str, ...] = WASHED_WALLS, fluid: str = names.BLOOD) -> None:
+    """Bisect, ``mesh.wall_refinement_levels`` times, every ``fluid`` element with a vertex
+    closer than the band (``mesh.wall_refinement_band_mm`` × ``size_factor``, halved at each
+    level) to a vertex of ``walls`` within ``mesh.wall_refinement_radius_mm`` of ``tip`` [m].
+    netgen's refinement keeps the mesh conforming (it bisects neighbours as needed) and puts the
+    new boundary vertices on the geometry; call it before curving."""
+    band = scenario.mesh.si("wall_refinement_band_mm") * scenario.mesh.size_factor
+    radius = scenario.mesh.si("wall_refinement_radius_mm")
+    for level in range(scenario.mesh.wall_refinement_levels):
+        points = np.array(mesh.ngmesh.Coordinates(), dtype=float)
+        wall = np.zeros(len(points), dtype=bool)
+        for element in mesh.Elements(ng.BND):
+            if element.mat in walls:
+                wall[[v.nr for v in element.vertices]] = True
+        wall &= np.linalg.norm(points - np.asarray(tip), axis=1) < radius
+        distance, _ = cKDTree(points[wall]).query(points, distance_upper_bound=band / 2**level)
+        near = np.isfinite(distance)
+        for element in mesh.Elements(ng.VOL):
+            mesh.SetRefinementFlag(element, element.mat == fluid and bool(near[[v.nr for v in element.vertices]].any()))
+        mesh.Refine()
 
 
 def mesh_statistics(mesh: ng.Mesh) -> dict[str, int]:

@@ -360,41 +360,45 @@ def heated_sphere_nusselt() -> list[Check]:
     scheme in Stokes' analytic creeping flow against Acrivos & Goddard (the heat discretisation
     alone), and in the pipeline's time-mean Navier–Stokes flow against Whitaker's correlation;
     on the coarse and medium presets' electrode sizes, with and without FLAT_PLATE_LAYER_COUNT
-    wall layers on the sphere, with the configured shock capturing and without it."""
+    wall layers on the sphere or one or two levels of wall refinement (mesh.wall_refinement_levels),
+    with the configured shock capturing and without it."""
     from rfasim.config import build_scenario
     from rfasim.verification import sphere
 
-    def variant(preset: str, layers: int, shock_capturing: float | None):
-        overrides = {"mesh": {"resolution": preset, "wall_layer_count": layers}}
+    def variant(preset: str, layers: int, shock_capturing: float | None, refinement: int = 0):
+        overrides = {"mesh": {"resolution": preset, "wall_layer_count": layers, "wall_refinement_levels": refinement}}
         if shock_capturing is not None:
             overrides["thermal"] = {"shock_capturing": shock_capturing}
         return build_scenario(overrides=overrides)
 
-    def describe(scenario, mesh) -> str:
-        layers = scenario.mesh.wall_layer_count
+    def describe(scenario, elements: int) -> str:
+        m = scenario.mesh
         shock = "configured shock capturing" if scenario.thermal.shock_capturing else "no shock capturing"
-        return f"{scenario.mesh.resolution} electrode size ({mesh.ne} elements), {layers} wall layers, {shock}"
+        walls = f"{m.wall_layer_count} wall layers" if m.wall_layer_count or not m.wall_refinement_levels else \
+            f"{m.wall_refinement_levels} wall refinement levels"
+        return f"{m.resolution} electrode size ({elements} elements), {walls}, {shock}"
 
+    meshes = [("coarse", 0, 0), ("coarse", FLAT_PLATE_LAYER_COUNT, 0), ("medium", 0, 0), ("medium", FLAT_PLATE_LAYER_COUNT, 0),
+              ("medium", 0, 1), ("medium", 0, 2)]
     checks = []
     section = "Convective heat transfer: heated sphere, Stokes flow (heat scheme alone)"
     source = "Acrivos & Goddard 1965: 0.991 Pe^⅓ + 0.922"
-    for preset in ("coarse", "medium"):
-        for layers in (0, FLAT_PLATE_LAYER_COUNT):
-            mesh = sphere.sphere_mesh(variant(preset, layers, None))
-            for shock_capturing in (None, 0.0):
-                scenario = variant(preset, layers, shock_capturing)
-                expected = sphere.acrivos_goddard_nusselt(sphere.peclet_number(scenario))
-                result = sphere.sphere_nusselt(mesh, sphere.stokes_velocity(scenario), scenario, expected)
-                checks.append(Check(section, f"Nu / Nu_ref, {describe(scenario, mesh)}", result.ratio, 1.0,
-                                    NUSSELT_TOLERANCE, "within relative", "", source))
+    for preset, layers, refinement in meshes:
+        mesh = sphere.sphere_mesh(variant(preset, layers, None, refinement))
+        for shock_capturing in (None, 0.0):
+            scenario = variant(preset, layers, shock_capturing, refinement)
+            expected = sphere.acrivos_goddard_nusselt(sphere.peclet_number(scenario))
+            result = sphere.sphere_nusselt(mesh, sphere.stokes_velocity(scenario), scenario, expected)
+            checks.append(Check(section, f"Nu / Nu_ref, {describe(scenario, mesh.ne)}", result.ratio, 1.0,
+                                NUSSELT_TOLERANCE, "within relative", "", source))
     section = "Convective heat transfer: heated sphere, the pipeline's Navier–Stokes flow"
     source = "Whitaker 1972: 2 + (0.4 Re^½ + 0.06 Re^⅔) Pr^0.4"
-    for layers in (0, FLAT_PLATE_LAYER_COUNT):
-        run = sphere.heated_sphere(variant("medium", layers, None), (None, 0.0))
+    for layers, refinement in ((0, 0), (FLAT_PLATE_LAYER_COUNT, 0), (0, 1)):
+        run = sphere.heated_sphere(variant("medium", layers, None, refinement), (None, 0.0))
         for shock_capturing, result in run.results.items():
-            shock = "configured shock capturing" if shock_capturing else "no shock capturing"
-            checks.append(Check(section, f"Nu / Nu_ref, medium electrode size ({run.elements} elements), {layers} wall layers, "
-                                f"{shock}, drag coefficient {run.flow['drag_coefficient']:.2f}", result.ratio, 1.0,
+            scenario = variant("medium", layers, shock_capturing, refinement)
+            checks.append(Check(section, f"Nu / Nu_ref, {describe(scenario, run.elements)}, drag coefficient "
+                                f"{run.flow['drag_coefficient']:.2f}", result.ratio, 1.0,
                                 NUSSELT_TOLERANCE, "within relative", "", source))
     return checks
 
@@ -612,7 +616,10 @@ OPEN_FAILURES: dict[str, str] = {
                              "the pipeline's flow (23× with the configured shock capturing); with 4 wall layers and no "
                              "shock capturing the heat scheme is within 4 % in Stokes flow, and +27 % of Whitaker's in "
                              "the Navier–Stokes flow (drag coefficient 0.69 against ~0.55: the flow is not converged); "
-                             "netgen grows no layers on the catheter (docs/calibration.md)",
+                             "netgen's layers on the catheter invert when curved or fail to mesh from 60° tilt; the wall "
+                             "refinement that meshes at every tilt (mesh.wall_refinement_levels) gives 2.5× (1 level) "
+                             "and 1.4× (2 levels) in Stokes flow, 6.3× in the Navier–Stokes flow with 1 level "
+                             "(docs/calibration.md)",
 }
 
 #: the items that write figures or tables beside the report: they are given its folder

@@ -56,7 +56,7 @@ from netgen.meshing import BoundaryLayerParameters
 from netgen.occ import Box, OCCGeometry, Pnt, Sphere, X
 
 from rfasim.config.schema import Scenario
-from rfasim.geometry.meshing import meshing_parameters, resolution_of, wall_layer_thicknesses
+from rfasim.geometry.meshing import meshing_parameters, refine_walls, resolution_of, wall_layer_thicknesses
 from rfasim.physics.bioheat import HeatSolver
 from rfasim.physics.flow import DivergenceFreeProjection, FlowSolverSettings, StabilisedNavierStokes, transient_linear_solver
 
@@ -124,7 +124,8 @@ def flow_numbers(scenario: Scenario) -> tuple[float, float]:
 def sphere_mesh(scenario: Scenario, wall_layers: bool | None = None) -> ng.Mesh:
     """The channel minus the sphere (centre at the origin, flow along +x), meshed with the
     scenario's preset; wall layers of :func:`wall_layer_thicknesses` on the sphere when
-    ``wall_layers`` (default: when ``mesh.wall_layer_count`` > 0)."""
+    ``wall_layers`` (default: when ``mesh.wall_layer_count`` > 0), and the fluid at the sphere
+    bisected ``mesh.wall_refinement_levels`` times as the pipeline's at the washed walls."""
     resolution = resolution_of(scenario)
     d = scenario.catheter.si("diameter_mm")
     thicknesses = wall_layer_thicknesses(scenario)
@@ -144,6 +145,7 @@ def sphere_mesh(scenario: Scenario, wall_layers: bool | None = None) -> ng.Mesh:
     if layers:
         ngmesh.Split2Tets()
     mesh = ng.Mesh(ngmesh)
+    refine_walls(mesh, scenario, (0.0, 0.0, 0.0), walls=("sphere",), fluid=FLUID)
     mesh.Curve(scenario.mesh.geometry_order)
     return mesh
 
@@ -264,6 +266,7 @@ class SphereVariant:
     resolution: str
     electrode_h_mm: float
     wall_layers: int
+    wall_refinement_levels: int
     elements: int
     vertices: int
     flow: dict[str, float]
@@ -289,4 +292,4 @@ def heated_sphere(scenario: Scenario, shock_capturings: tuple[float | None, ...]
             update={"thermal": scenario.thermal.model_copy(update={"shock_capturing": strength})})
         results[settings.thermal.shock_capturing] = sphere_nusselt(mesh, flow.velocity, settings)
     return SphereVariant(scenario.mesh.resolution, resolution_of(scenario).electrode_h_mm, scenario.mesh.wall_layer_count,
-                         mesh.ne, mesh.nv, flow.diagnostics, results, mesh_s, flow_s)
+                         scenario.mesh.wall_refinement_levels, mesh.ne, mesh.nv, flow.diagnostics, results, mesh_s, flow_s)
