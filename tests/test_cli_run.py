@@ -4,6 +4,7 @@ readable and consistent; a diverging solver leaves nothing behind."""
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import re
@@ -36,7 +37,8 @@ phase_average_steps = 2
 REQUIRED_KEYS = {
     "depth_mm", "width_mm", "volume_mm3", "surface_width_mm", "isotherm50_depth_mm", "isotherm50_width_mm",
     "isotherm50_volume_mm3", "max_tissue_temperature_c", "max_blood_temperature_c", "thermistor_max_c",
-    "initial_impedance_ohm", "max_power_error", "wall_time_s",
+    "initial_impedance_ohm", "impedance_rf_end_ohm", "impedance_drop_rf_ohm", "max_power_error",
+    "wall_time_s",
 }
 FILES = {"summary.json", "config.json", "timeseries.csv", "rf_off.vtu", "final.vtu", "flow.vtu", "contact.vtu",
          "temperature_lesion.png", "electric_field.png", "timeseries.png", "contact_patch.png", "energy_ledger.png"}
@@ -70,6 +72,10 @@ def test_summary_and_config_are_consistent(finished_run):
     assert all(math.isfinite(summary[k]) for k in REQUIRED_KEYS)
     assert summary["max_power_error"] < 1e-3
     assert summary["depth_mm"] <= summary["isotherm50_depth_mm"] + 1e-9
+    # 3 s of RF: no 5 s reading; the drop is the start minus the last RF step's impedance
+    assert summary["impedance_early_ohm"] is None
+    last_rf = [r for r in csv.DictReader(io.StringIO((out / "timeseries.csv").read_text())) if float(r["time_s"]) <= 3.0][-1]
+    assert summary["impedance_drop_rf_ohm"] == pytest.approx(summary["initial_impedance_ohm"] - float(last_rf["impedance_ohm"]))
     config = build_scenario(json.loads((out / "config.json").read_text()))
     assert config.placement.angle_deg == 30 and config.protocol.power_w == 25 and config.protocol.rf_duration_s == 3
 

@@ -87,22 +87,37 @@ def field_figure(sampled: dict[str, np.ndarray], title: str, path: Path) -> None
     plt.close(fig)
 
 
-def timeseries_figure(rows: list[dict[str, float]], path: Path) -> None:
-    """Power, impedance and temperatures against time."""
-    t = np.array([r["time_s"] for r in rows])
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    top.plot(t, [r["power_w"] for r in rows], label="power [W]")
-    top.plot(t, [r["impedance_ohm"] for r in rows], label="impedance [Ω]")
-    top.plot(t, [r["voltage_v"] for r in rows], label="voltage [V]")
-    top.legend()
-    top.grid(alpha=0.3)
-    for key, label in (("max_tissue_temperature_c", "max tissue"), ("max_tissue_surface_temperature_c", "max tissue surface"),
-                       ("max_blood_temperature_c", "max blood"), ("thermistor_c", "thermistor")):
-        bottom.plot(t, [r[key] for r in rows], label=label)
-    bottom.set_ylabel("T [°C]")
-    bottom.set_xlabel("t [s]")
-    bottom.legend()
-    bottom.grid(alpha=0.3)
+#: how much of the relaxation the time-series figure shows after the RF [s]
+TIMESERIES_AFTER_RF_S = 30.0
+
+
+def timeseries_figure(rows: list[dict[str, float]], initial_impedance: float, rf_duration_s: float, path: Path) -> None:
+    """What the generator and the clinician watch, over the RF phase and the first
+    TIMESERIES_AFTER_RF_S after it: power and voltage; the impedance on its own scale with its
+    drop from the start; the tissue, surface, blood and thermistor temperatures."""
+    shown = [r for r in rows if r["time_s"] <= rf_duration_s + TIMESERIES_AFTER_RF_S + 1e-9]
+    t = np.array([0.0] + [r["time_s"] for r in shown])
+    fig, (power, impedance, temperature) = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    for key, label in (("power_w", "power [W]"), ("voltage_v", "voltage [V]")):  # constant over each step
+        values = [r[key] for r in shown]
+        power.plot(t, values[:1] + values, drawstyle="steps-pre", label=label)
+    power.set_title("the generator")
+    power.legend(fontsize=8)
+    rf = [(0.0, initial_impedance)] + [(r["time_s"], r["impedance_ohm"]) for r in shown if r["time_s"] <= rf_duration_s + 1e-9]
+    times, values = zip(*rf)
+    impedance.plot(times, values, marker=".", color="C2")
+    impedance.set_ylabel("impedance [Ω]")
+    impedance.set_title(f"impedance drop over the RF: {values[0] - values[-1]:.2f} Ω ({values[0]:.1f} → {values[-1]:.1f} Ω)")
+    # the hottest blood is often at the tissue surface: the surface is dashed on top of it
+    for key, label, style in (("max_tissue_temperature_c", "max tissue", "-"), ("max_blood_temperature_c", "max blood", "-"),
+                              ("max_tissue_surface_temperature_c", "max tissue surface", "--"), ("thermistor_c", "thermistor", "-")):
+        temperature.plot(t[1:], [r[key] for r in shown], style, label=label)
+    temperature.set_ylabel("T [°C]")
+    temperature.set_xlabel("t [s]")
+    temperature.legend(fontsize=8)
+    for ax in (power, impedance, temperature):
+        ax.axvline(rf_duration_s, color="0.5", lw=0.8, ls="--")
+        ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)

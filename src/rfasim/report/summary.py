@@ -6,6 +6,8 @@ import csv
 import io
 import math
 
+import numpy as np
+
 from rfasim.pipeline import RunResult
 from rfasim.units import mm
 
@@ -25,6 +27,7 @@ def summary(run: RunResult) -> dict:
         "max_tissue_surface_temperature_c": max(r["max_tissue_surface_temperature_c"] for r in rows),
         "thermistor_max_c": max(r["thermistor_c"] for r in rows),
         "initial_impedance_ohm": et.initial_impedance,
+        **impedance_summary(rows, et.initial_impedance, run.scenario.protocol.rf_duration_s),
         "max_power_error": et.max_power_error,
         "first_exceedance_s": et.first_exceedance_s,
         **ledger_summary(rows, run.scenario.protocol.rf_duration_s),
@@ -86,6 +89,32 @@ def ledger_summary(rows: list[dict[str, float]], rf_duration_s: float) -> dict:
     }
 
 
+#: the early impedance reading [s] (issue 17: the drop from the start at 5 s and at the end of RF;
+#: a drop of about 5–15 Ω during an irrigated application is the clinical sign of tissue heating)
+EARLY_IMPEDANCE_S = 5.0
+
+
+def impedance_at(rows: list[dict[str, float]], initial: float, time_s: float) -> float:
+    """The impedance [Ω] at ``time_s``, linear between the steps (t = 0: ``initial``)."""
+    times = [0.0] + [row["time_s"] for row in rows]
+    values = [initial] + [row["impedance_ohm"] for row in rows]
+    return float(np.interp(time_s, times, values))
+
+
+def impedance_summary(rows: list[dict[str, float]], initial: float, rf_duration_s: float) -> dict:
+    """What the generator shows: the impedance at EARLY_IMPEDANCE_S and at the end of RF, and
+    its drop from the start (positive: it fell); the early values are None when the RF is shorter."""
+    rf_rows = [row for row in rows if row["time_s"] <= rf_duration_s + 1e-9]
+    end = impedance_at(rf_rows, initial, rf_duration_s)
+    early = impedance_at(rf_rows, initial, EARLY_IMPEDANCE_S) if rf_duration_s >= EARLY_IMPEDANCE_S else None
+    return {
+        "impedance_early_ohm": early,
+        "impedance_drop_early_ohm": None if early is None else initial - early,
+        "impedance_rf_end_ohm": end,
+        "impedance_drop_rf_ohm": initial - end,
+    }
+
+
 def flow_summary(run: RunResult) -> dict:
     """Irrigation flux measured through the pores (RF phase), Re, and each phase's diagnostics."""
     if not run.flow:
@@ -122,6 +151,8 @@ def human_summary(data: dict) -> str:
         f"cell-death profile {name}: D = {lesion['depth_mm']:.2f} mm, W = {lesion['width_mm']:.2f} mm, V = {lesion['volume_mm3']:.1f} mm³\n"
         for name, lesion in data["lesion_by_cell_death_profile"].items() if name != data["cell_death_calibration"]
     )
+    early = "" if data["impedance_drop_early_ohm"] is None else \
+        f"; {data['impedance_drop_early_ohm']:.1f} Ω after {EARLY_IMPEDANCE_S:g} s"
     return (
         f"{placement}; {flow}\n"
         f"lesion ({data['lesion_criterion']}, cell-death profile {data['cell_death_calibration']}): depth D = {data['depth_mm']:.2f} mm, "
@@ -130,8 +161,10 @@ def human_summary(data: dict) -> str:
         f"50 °C isotherm: D = {data['isotherm50_depth_mm']:.2f} mm, W = {data['isotherm50_width_mm']:.2f} mm, "
         f"V = {data['isotherm50_volume_mm3']:.1f} mm³\n"
         f"max tissue {data['max_tissue_temperature_c']:.1f} °C (surface {data['max_tissue_surface_temperature_c']:.1f} °C), max blood {data['max_blood_temperature_c']:.1f} °C, "
-        f"thermistor max {data['thermistor_max_c']:.1f} °C, initial impedance {data['initial_impedance_ohm']:.1f} Ω, "
-        f"max power error {data['max_power_error']:.1e}, wall time {data['wall_time_s']:.0f} s\n"
+        f"thermistor max {data['thermistor_max_c']:.1f} °C, max power error {data['max_power_error']:.1e}, "
+        f"wall time {data['wall_time_s']:.0f} s\n"
+        f"impedance {data['initial_impedance_ohm']:.1f} Ω at the start, {data['impedance_rf_end_ohm']:.1f} Ω at the end of RF "
+        f"(drop {data['impedance_drop_rf_ohm']:.1f} Ω{early})\n"
         f"RF energy: {100 * data['tissue_share_of_rf_energy']:.1f} % into the tissue "
         f"({100 * data['tissue_share_of_rf_energy_in_domain']:.1f} % of what the domain dissipates); "
         f"energy ledger balanced to {data['max_ledger_imbalance']:.1e} at every step"

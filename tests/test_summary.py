@@ -1,0 +1,36 @@
+"""rfasim.report.summary: what the generator shows, checked against hand-computed numbers."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from rfasim.report.summary import impedance_at, impedance_summary
+
+
+def rows(times, impedances):
+    return [{"time_s": t, "impedance_ohm": z} for t, z in zip(times, impedances)]
+
+
+def test_the_impedance_between_steps_is_linear_and_starts_at_the_initial_value():
+    steps = rows([2.0, 4.0, 6.0], [98.0, 95.0, 94.0])
+    assert impedance_at(steps, 100.0, 0.0) == 100.0
+    assert impedance_at(steps, 100.0, 1.0) == pytest.approx(99.0)  # halfway from 100 to 98
+    assert impedance_at(steps, 100.0, 5.0) == pytest.approx(94.5)  # halfway from 95 to 94
+
+
+def test_the_drops_are_read_at_5_s_and_at_the_end_of_rf_not_in_the_relaxation():
+    # RF for 6 s, then relaxation rows with no impedance (no current)
+    steps = rows([2.0, 4.0, 6.0, 8.0], [98.0, 95.0, 94.0, math.nan])
+    summary = impedance_summary(steps, 100.0, 6.0)
+    assert summary["impedance_early_ohm"] == pytest.approx(94.5)
+    assert summary["impedance_drop_early_ohm"] == pytest.approx(5.5)
+    assert summary["impedance_rf_end_ohm"] == pytest.approx(94.0)
+    assert summary["impedance_drop_rf_ohm"] == pytest.approx(6.0)
+
+
+def test_rf_shorter_than_5_s_has_no_early_reading():
+    summary = impedance_summary(rows([1.0, 2.0, 3.0], [99.0, 98.5, 98.0]), 100.0, 3.0)
+    assert summary["impedance_early_ohm"] is None and summary["impedance_drop_early_ohm"] is None
+    assert summary["impedance_drop_rf_ohm"] == pytest.approx(2.0)
