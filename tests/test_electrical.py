@@ -108,3 +108,45 @@ def test_a_tilted_scenario_gets_the_r_of_its_calibration_case(coarse_problem, me
     assert calibrated.electrical.external_resistance_ohm_m2 == pytest.approx(expected, rel=1e-5)
     assert abs(own / expected - 1) > 1e-3
     assert calibrated.placement == tilted.placement
+
+
+@pytest.fixture(scope="module")
+def hot_run(coarse_mesh):
+    """60 W in still blood for 3 s: the blood passes 80 °C and the tissue 90 and 100 °C."""
+    s = scenario(protocol=SHORT_PROTOCOL | {"power_w": 60.0})
+    with ng.TaskManager():
+        solver = ElectroThermal(coarse_mesh, s)
+        return s, solver, solver.run()
+
+
+@pytest.mark.slow
+def test_each_safety_threshold_is_reported_at_its_first_step_where_its_region_is_hottest(hot_run):
+    s, solver, result = hot_run
+    columns = {"tissue_critical": ("max_tissue_temperature_c", s.safety.tissue_critical_c),
+               "steam_pop": ("max_tissue_temperature_c", s.safety.steam_pop_c),
+               "blood_char": ("max_blood_temperature_c", s.safety.blood_char_c)}
+    for key, (column, threshold) in columns.items():
+        first = next(row["time_s"] for row in result.timeseries if row[column] > threshold)
+        assert result.first_exceedance_s[key] == first, key
+    # the tissue lies below the blood–tissue plane z = 0, the blood above it
+    assert result.first_exceedance_location_mm["steam_pop"][2] <= 1e-9
+    assert result.first_exceedance_location_mm["blood_char"][2] >= -1e-9
+    assert result.peak_blood_temperature.max() == pytest.approx(max(r["max_blood_temperature_c"] for r in result.timeseries))
+
+
+@pytest.mark.slow
+def test_the_safety_volumes_shrink_with_the_threshold_and_vanish_above_the_peak(hot_run):
+    from types import SimpleNamespace
+
+    from rfasim.report.summary import safety_summary
+    s, solver, result = hot_run
+
+    def volumes(**thresholds):
+        scenario_ = s.model_copy(update={"safety": s.safety.model_copy(update=thresholds)})
+        run = SimpleNamespace(electrothermal=result, solver=solver, mesh=solver.mesh, scenario=scenario_)
+        return {key: event["volume_mm3"] for key, event in safety_summary(run).items()}
+
+    default = volumes()
+    assert default["tissue_critical"] > default["steam_pop"] > 0 and default["blood_char"] > 0
+    peak = max(r["max_tissue_temperature_c"] for r in result.timeseries)
+    assert volumes(tissue_critical_c=min(peak + 1.0, 150.0))["tissue_critical"] == 0.0

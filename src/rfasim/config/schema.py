@@ -439,6 +439,24 @@ class MeshConfig(Section):
         return self
 
 
+class SafetyConfig(Section):
+    """Safety indicators reported for every run: when, where and how much of the tissue or blood
+    first exceeds each threshold (model.md §8)."""
+
+    tissue_critical_c: float = quantity(
+        90.0, "degC", "model.md §8 (Petras et al. 2021/2022): critical when tissue T > 90 °C",
+        "tissue temperature reported as critical", gt=37.0, le=150.0,
+    )
+    steam_pop_c: float = quantity(
+        100.0, "degC", "model.md §8 (Petras et al. 2021/2022): steam pop risk when tissue T > 97–100 °C",
+        "tissue temperature of steam-pop risk", gt=37.0, le=150.0,
+    )
+    blood_char_c: float = quantity(
+        80.0, "degC", "model.md §8 (Petras et al. 2021/2022): charring / thrombus risk when blood T > 80 °C",
+        "blood temperature of char and thrombus risk", gt=37.0, le=150.0,
+    )
+
+
 class Scenario(Section):
     """A complete simulation scenario."""
 
@@ -454,6 +472,7 @@ class Scenario(Section):
     protocol: ProtocolConfig = Field(default_factory=ProtocolConfig)
     cell_death: CellDeathConfig = Field(default_factory=CellDeathConfig)
     lesion: LesionConfig = Field(default_factory=LesionConfig)
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
     mesh: MeshConfig = Field(default_factory=MeshConfig)
 
     @model_validator(mode="after")

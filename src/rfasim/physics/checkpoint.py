@@ -30,6 +30,10 @@ class LoopState:
     tissue_temperature_history: list[np.ndarray] = field(default_factory=list)
     timeseries: list[dict[str, float]] = field(default_factory=list)
     first_exceedance_s: dict[str, float | None] = field(default_factory=dict)
+    #: where each safety threshold was first exceeded: the hottest vertex of its region [mm]
+    first_exceedance_location_mm: dict[str, list[float] | None] = field(default_factory=dict)
+    #: the max over time of the blood vertex temperatures [°C] (the blood's safety volume)
+    peak_blood_temperature: np.ndarray | None = None
     max_power_error: float = 0.0
     initial_impedance: float = float("nan")
     rf_off_time: float | None = None
@@ -47,7 +51,7 @@ class CheckpointStore:
     """Saves the loop state every ``interval`` simulated seconds into ``folder/checkpoint.npz``."""
 
     FILE = "checkpoint.npz"
-    ARRAYS = ("temperature", "cell_state", "tissue_temperature_history", "rf_off_temperature",
+    ARRAYS = ("temperature", "cell_state", "tissue_temperature_history", "peak_blood_temperature", "rf_off_temperature",
               "rf_off_potential", "rf_off_cell_state")
 
     def __init__(self, folder: Path, interval: float, fingerprint: list[float]):

@@ -18,6 +18,7 @@ import numpy as np
 
 from rfasim.config.schema import CellDeathConfig, Scenario
 from rfasim.geometry import names
+from rfasim.geometry.meshing import vertex_positions
 from rfasim.geometry.tissue import TissueTopology, boundary_vertices, region_vertices
 from rfasim.materials import laws_by_subdomain
 from rfasim.physics.bioheat import HeatSolver
@@ -114,6 +115,9 @@ class ElectroThermalResult:
     max_power_error: float
     initial_impedance: float
     first_exceedance_s: dict[str, float | None] = field(default_factory=dict)
+    first_exceedance_location_mm: dict[str, list[float] | None] = field(default_factory=dict)
+    #: the max over time at each blood vertex [°C] (ElectroThermal.blood_vertices' order)
+    peak_blood_temperature: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def peak_tissue_temperature(self) -> np.ndarray:
@@ -121,11 +125,11 @@ class ElectroThermalResult:
         return self.tissue_temperature_history.max(axis=0)
 
 
-SAFETY_LIMITS = {  # model.md §8 (lit: Petras et al. 2021/2022)
-    "tissue_above_90c": (names.TISSUE, 90.0),
-    "tissue_above_100c": (names.TISSUE, 100.0),
-    "blood_above_80c": (names.BLOOD, 80.0),
-}
+def safety_limits(scenario: Scenario) -> dict[str, tuple[str, float]]:
+    """Each safety indicator's region and threshold [°C] (``[safety]``, model.md §8)."""
+    s = scenario.safety
+    return {"tissue_critical": (names.TISSUE, s.tissue_critical_c), "steam_pop": (names.TISSUE, s.steam_pop_c),
+            "blood_char": (names.BLOOD, s.blood_char_c)}
 
 
 class ElectroThermal:
@@ -174,6 +178,11 @@ class ElectroThermal:
                                  TISSUE_SURFACE: boundary_vertices(mesh, *names.TISSUE_UPPER_SURFACE)}
         self._thermistor_volume = ng.Integrate(1, mesh, definedon=mesh.Materials(names.THERMISTOR))
 
+    @property
+    def blood_vertices(self) -> np.ndarray:
+        """Indices of the vertices of the blood's elements."""
+        return self._region_vertices[names.BLOOD]
+
     def vertex_values(self, gf: ng.GridFunction, region: str) -> np.ndarray:
         """Values at the vertices of ``region`` (a subdomain, or TISSUE_SURFACE: the tissue's upper
         surface, against blood, electrode, shaft and pores); H1 vertex dofs come first, in vertex order."""
@@ -188,13 +197,15 @@ class ElectroThermal:
         model = cell_death_model(scenario.cell_death, scenario.thermal.body_temperature_c)
         steps = protocol_steps(scenario)
         tissue_vertices = self.tissue.vertices
+        limits = safety_limits(scenario)
         temperature = self.initial_temperature()
         if resume is None:
             initial = temperature.vec.FV().NumPy()
             resume = LoopState(
                 steps_done=0, temperature=initial.copy(), cell_state=model.initial_state(len(tissue_vertices)),
-                first_exceedance_s={key: None for key in SAFETY_LIMITS},
+                first_exceedance_s={key: None for key in limits}, first_exceedance_location_mm={key: None for key in limits},
                 tissue_temperature_history=[initial[tissue_vertices].copy()],
+                peak_blood_temperature=initial[: self.mesh.nv][self.blood_vertices].copy(),
             )
         loop = resume
         temperature.vec.FV().NumPy()[:] = loop.temperature
@@ -240,10 +251,13 @@ class ElectroThermal:
             t = step.t_end
             row = self._record(t, circuit, temperature) | ledger
             loop.timeseries.append(row)
-            for key, (region, limit) in SAFETY_LIMITS.items():
-                column = "max_tissue_temperature_c" if region == names.TISSUE else "max_blood_temperature_c"
-                if loop.first_exceedance_s[key] is None and row[column] > limit:
+            loop.peak_blood_temperature = np.maximum(loop.peak_blood_temperature, self.vertex_values(temperature, names.BLOOD))
+            for key, (region, limit) in limits.items():
+                values = self.vertex_values(temperature, region)
+                if loop.first_exceedance_s[key] is None and values.max() > limit:
+                    hottest = self._region_vertices[region][int(np.argmax(values))]
                     loop.first_exceedance_s[key] = t
+                    loop.first_exceedance_location_mm[key] = [float(x) * 1e3 for x in vertex_positions(self.mesh)[hottest]]
             if step.power > 0 and t >= scenario.protocol.rf_duration_s - 1e-9:  # the last RF step
                 rf_off = Snapshot(t, temperature, potential_field, loop.cell_state.copy())
                 loop.rf_off_time, loop.rf_off_cell_state = t, rf_off.state
@@ -265,6 +279,8 @@ class ElectroThermal:
             max_power_error=loop.max_power_error,
             initial_impedance=loop.initial_impedance,
             first_exceedance_s=loop.first_exceedance_s,
+            first_exceedance_location_mm=loop.first_exceedance_location_mm,
+            peak_blood_temperature=np.asarray(loop.peak_blood_temperature),
         )
 
     def initial_temperature(self) -> ng.GridFunction:

@@ -8,6 +8,11 @@ import math
 
 import numpy as np
 
+from rfasim.geometry import names
+from rfasim.geometry.meshing import vertex_positions
+from rfasim.geometry.tissue import region_tets
+from rfasim.lesion import superlevel_volume
+from rfasim.physics.electrothermal import safety_limits
 from rfasim.pipeline import RunResult
 from rfasim.units import mm
 
@@ -30,6 +35,7 @@ def summary(run: RunResult) -> dict:
         **impedance_summary(rows, et.initial_impedance, run.scenario.protocol.rf_duration_s),
         "max_power_error": et.max_power_error,
         "first_exceedance_s": et.first_exceedance_s,
+        "safety": safety_summary(run),
         **ledger_summary(rows, run.scenario.protocol.rf_duration_s),
         "lesion_criterion": f"{run.scenario.lesion.criterion} >= {run.scenario.lesion.threshold:g}",
         "cell_death_model": run.scenario.cell_death.model,
@@ -115,6 +121,43 @@ def impedance_summary(rows: list[dict[str, float]], initial: float, rf_duration_
     }
 
 
+def safety_summary(run: RunResult) -> dict:
+    """Each safety indicator (``[safety]``, model.md §8): its threshold, when and where (the hottest
+    vertex of its region [mm], in the deformed configuration) it was first exceeded, and the
+    volume that exceeded it at some time [mm³] (the superlevel set of the peak temperature: the
+    tissue's in the undeformed configuration, as the lesion; the blood's where it is)."""
+    et, solver = run.electrothermal, run.solver
+    tissue = solver.tissue
+    outside = run.scenario.thermal.body_temperature_c  # a finite filler: only the region's own tets are measured
+    peak_tissue = np.full(len(tissue.reference_points), outside)
+    peak_tissue[tissue.vertices] = et.peak_tissue_temperature
+    points = vertex_positions(run.mesh)
+    peak_blood = np.full(len(points), outside)
+    peak_blood[solver.blood_vertices] = et.peak_blood_temperature
+    blood_tets = region_tets(run.mesh, names.BLOOD)
+    report = {}
+    for key, (region, threshold) in safety_limits(run.scenario).items():
+        volume = (superlevel_volume(tissue.reference_points, tissue.tets, peak_tissue, threshold) if region == names.TISSUE
+                  else superlevel_volume(points, blood_tets, peak_blood, threshold))
+        report[key] = {"region": region, "threshold_c": threshold, "first_time_s": et.first_exceedance_s[key],
+                       "location_mm": et.first_exceedance_location_mm[key], "volume_mm3": volume * 1e9}
+    return report
+
+
+def safety_line(safety: dict) -> str:
+    """One line: each indicator never reached, or when, where and how much."""
+    parts = []
+    for key, event in safety.items():
+        name = f"{key.replace('_', ' ')} ({event['region']} > {event['threshold_c']:g} °C)"
+        if event["first_time_s"] is None:
+            parts.append(f"{name} never")
+        else:
+            x, y, z = event["location_mm"]
+            parts.append(f"{name} from t = {event['first_time_s']:.1f} s at ({x:.1f}, {y:.1f}, {z:.1f}) mm, "
+                         f"{event['volume_mm3']:.2f} mm³")
+    return "safety: " + "; ".join(parts)
+
+
 def flow_summary(run: RunResult) -> dict:
     """Irrigation flux measured through the pores (RF phase), Re, and each phase's diagnostics."""
     if not run.flow:
@@ -165,6 +208,7 @@ def human_summary(data: dict) -> str:
         f"wall time {data['wall_time_s']:.0f} s\n"
         f"impedance {data['initial_impedance_ohm']:.1f} Ω at the start, {data['impedance_rf_end_ohm']:.1f} Ω at the end of RF "
         f"(drop {data['impedance_drop_rf_ohm']:.1f} Ω{early})\n"
+        f"{safety_line(data['safety'])}\n"
         f"RF energy: {100 * data['tissue_share_of_rf_energy']:.1f} % into the tissue "
         f"({100 * data['tissue_share_of_rf_energy_in_domain']:.1f} % of what the domain dissipates); "
         f"energy ledger balanced to {data['max_ledger_imbalance']:.1e} at every step"
