@@ -111,6 +111,7 @@ BAD_FILES = {
     "bad resolution": ('[mesh]\nresolution = "ultra"\n', "mesh.resolution: "),
     "catheter": ("[catheter]\npore_height_mm = 1.0\n", "catheter pores must lie on the cylindrical part"),
     "invalid toml": ("[protocol\npower_w = 30\n", "invalid TOML"),
+    "wall thinner than 1.5 mm": ("[domain]\ntissue_thickness_mm = 1.2\n", "domain.tissue_thickness_mm: "),
 }
 
 

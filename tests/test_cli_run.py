@@ -72,6 +72,8 @@ def test_summary_and_config_are_consistent(finished_run):
     assert all(math.isfinite(summary[k]) for k in REQUIRED_KEYS)
     assert summary["max_power_error"] < 1e-3
     assert summary["depth_mm"] <= summary["isotherm50_depth_mm"] + 1e-9
+    assert summary["transmural"] is False  # a ~1 mm lesion in the 20 mm slab
+    assert summary["transmural_margin_mm"] == pytest.approx(20.0 - summary["depth_mm"])
     # 3 s of RF: no 5 s reading; the drop is the start minus the last RF step's impedance
     assert summary["impedance_early_ohm"] is None
     last_rf = [r for r in csv.DictReader(io.StringIO((out / "timeseries.csv").read_text())) if float(r["time_s"]) <= 3.0][-1]

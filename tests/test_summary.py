@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from rfasim.report.summary import impedance_at, impedance_summary
+from rfasim.report.summary import impedance_at, impedance_summary, transmurality
 
 
 def rows(times, impedances):
@@ -34,3 +34,9 @@ def test_rf_shorter_than_5_s_has_no_early_reading():
     summary = impedance_summary(rows([1.0, 2.0, 3.0], [99.0, 98.5, 98.0]), 100.0, 3.0)
     assert summary["impedance_early_ohm"] is None and summary["impedance_drop_early_ohm"] is None
     assert summary["impedance_drop_rf_ohm"] == pytest.approx(2.0)
+
+
+def test_a_lesion_as_deep_as_the_wall_is_transmural_and_a_shallower_one_keeps_its_margin():
+    assert transmurality(3.0, 3.0) == {"wall_thickness_mm": 3.0, "transmural": True, "transmural_margin_mm": 0.0}
+    assert transmurality(4.8, 20.0) == {"wall_thickness_mm": 20.0, "transmural": False, "transmural_margin_mm": pytest.approx(15.2)}
+    assert transmurality(2.99, 3.0)["transmural"] is False

@@ -46,7 +46,9 @@ class DomainConfig(Section):
 
     radius_mm: float = quantity(40.0, "mm", "paper §2.1", "radius of the cylindrical domain", gt=0)
     blood_height_mm: float = quantity(40.0, "mm", "paper §2.1", "height of the blood layer", gt=0)
-    tissue_thickness_mm: float = quantity(20.0, "mm", "paper §2.1", "thickness of the tissue slab", gt=0)
+    tissue_thickness_mm: float = quantity(
+        20.0, "mm", "paper §2.1 (an atrial wall is ~1.5–4 mm)", "thickness of the tissue slab (the wall)", ge=1.5,
+    )
     board_thickness_mm: float = quantity(20.0, "mm", "paper §2.1", "thickness of the PMMA board", gt=0)
 
 

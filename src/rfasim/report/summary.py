@@ -34,6 +34,7 @@ def summary(run: RunResult) -> dict:
         "initial_impedance_ohm": et.initial_impedance,
         **impedance_summary(rows, et.initial_impedance, run.scenario.protocol.rf_duration_s),
         "max_power_error": et.max_power_error,
+        **transmurality(damage["depth_mm"], run.scenario.domain.tissue_thickness_mm),
         "first_exceedance_s": et.first_exceedance_s,
         "safety": safety_summary(run),
         **ledger_summary(rows, run.scenario.protocol.rf_duration_s),
@@ -95,6 +96,10 @@ def ledger_summary(rows: list[dict[str, float]], rf_duration_s: float) -> dict:
     }
 
 
+#: a lesion whose depth is within this of the wall thickness reaches the far surface [mm] (the
+#: depth is exact for the P1 field, so this only absorbs round-off)
+TRANSMURAL_TOLERANCE_MM = 1e-6
+
 #: the early impedance reading [s] (issue 17: the drop from the start at 5 s and at the end of RF;
 #: a drop of about 5–15 Ω during an irrigated application is the clinical sign of tissue heating)
 EARLY_IMPEDANCE_S = 5.0
@@ -119,6 +124,15 @@ def impedance_summary(rows: list[dict[str, float]], initial: float, rf_duration_
         "impedance_rf_end_ohm": end,
         "impedance_drop_rf_ohm": initial - end,
     }
+
+
+def transmurality(depth_mm: float, thickness_mm: float) -> dict:
+    """Does the lesion reach the far surface of the wall, and with what margin of live tissue
+    below it [mm] (the wall thickness minus the depth, both from the undeformed surface; 0 when
+    transmural)."""
+    margin = thickness_mm - depth_mm
+    transmural = margin <= TRANSMURAL_TOLERANCE_MM
+    return {"wall_thickness_mm": thickness_mm, "transmural": transmural, "transmural_margin_mm": 0.0 if transmural else margin}
 
 
 def safety_summary(run: RunResult) -> dict:
@@ -194,6 +208,8 @@ def human_summary(data: dict) -> str:
         f"cell-death profile {name}: D = {lesion['depth_mm']:.2f} mm, W = {lesion['width_mm']:.2f} mm, V = {lesion['volume_mm3']:.1f} mm³\n"
         for name, lesion in data["lesion_by_cell_death_profile"].items() if name != data["cell_death_calibration"]
     )
+    wall = f"{data['wall_thickness_mm']:g} mm wall: " + (
+        "the lesion is transmural" if data["transmural"] else f"not transmural, {data['transmural_margin_mm']:.2f} mm of it below the lesion")
     early = "" if data["impedance_drop_early_ohm"] is None else \
         f"; {data['impedance_drop_early_ohm']:.1f} Ω after {EARLY_IMPEDANCE_S:g} s"
     return (
@@ -201,6 +217,7 @@ def human_summary(data: dict) -> str:
         f"lesion ({data['lesion_criterion']}, cell-death profile {data['cell_death_calibration']}): depth D = {data['depth_mm']:.2f} mm, "
         f"width W = {data['width_mm']:.2f} mm, volume V = {data['volume_mm3']:.1f} mm³, surface width {data['surface_width_mm']:.2f} mm\n"
         f"{others}"
+        f"{wall}\n"
         f"50 °C isotherm: D = {data['isotherm50_depth_mm']:.2f} mm, W = {data['isotherm50_width_mm']:.2f} mm, "
         f"V = {data['isotherm50_volume_mm3']:.1f} mm³\n"
         f"max tissue {data['max_tissue_temperature_c']:.1f} °C (surface {data['max_tissue_surface_temperature_c']:.1f} °C), max blood {data['max_blood_temperature_c']:.1f} °C, "
