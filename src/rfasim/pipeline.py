@@ -26,7 +26,7 @@ from rfasim.geometry.tissue import TissueTopology
 from rfasim.lesion import LesionMetrics, measure_lesion
 from rfasim.physics.checkpoint import CheckpointStore, mesh_fingerprint
 from rfasim.physics.contact import ContactDivergence, ContactResult, ContactSettings, solve_contact
-from rfasim.physics.celldeath import replay
+from rfasim.physics.celldeath import replay, step_state
 from rfasim.physics.electrothermal import ElectroThermal, ElectroThermalResult, SolverDivergence, cell_death_model, protocol_steps
 from rfasim.physics.flow import FlowField, FlowSolverSettings, IrrigationFlow, irrigation_rate_ml_min
 
@@ -42,6 +42,8 @@ class LesionReport:
     damage: LesionMetrics
     isotherm: LesionMetrics
     by_profile: dict[str, LesionMetrics] = field(default_factory=dict)
+    #: the configured profile's lesion after each time step (the last is ``damage``)
+    growth: tuple[LesionMetrics, ...] = ()
 
 
 @dataclass
@@ -95,7 +97,24 @@ def measure(scenario: Scenario, tissue: TissueTopology, result: ElectroThermalRe
     for profile in CELL_DEATH_PROFILES:
         if profile != configured and scenario.cell_death.admits(profile):
             by_profile[profile] = damage_metrics(scenario, tissue, replayed_state(scenario, result, profile))
-    return LesionReport(damage, _metrics(tissue, result.peak_tissue_temperature, scenario.lesion.isotherm_c), by_profile)
+    isotherm = _metrics(tissue, result.peak_tissue_temperature, scenario.lesion.isotherm_c)
+    return LesionReport(damage, isotherm, by_profile, lesion_growth(scenario, tissue, result))
+
+
+def lesion_growth(scenario: Scenario, tissue: TissueTopology, result: ElectroThermalResult) -> tuple[LesionMetrics, ...]:
+    """The lesion after every time step: the configured cell-death model stepped through the
+    recorded tissue temperatures with the loop's substeps (:func:`step_state`), so the last
+    state is the loop's final one."""
+    death = scenario.cell_death
+    model = cell_death_model(death, scenario.thermal.body_temperature_c)
+    times, temperatures = result.history_times, result.tissue_temperature_history
+    state = model.initial_state(temperatures.shape[1])
+    growth = []
+    for i in range(len(times) - 1):
+        state = step_state(model, state, temperatures[i], temperatures[i + 1], times[i + 1] - times[i],
+                           death.max_substep_s, death.max_rate_step)
+        growth.append(damage_metrics(scenario, tissue, state))
+    return tuple(growth)
 
 
 def contact_settings(scenario: Scenario) -> ContactSettings:

@@ -94,10 +94,11 @@ TIMESERIES_AFTER_RF_S = 30.0
 def timeseries_figure(rows: list[dict[str, float]], initial_impedance: float, rf_duration_s: float, path: Path) -> None:
     """What the generator and the clinician watch, over the RF phase and the first
     TIMESERIES_AFTER_RF_S after it: power and voltage; the impedance on its own scale with its
-    drop from the start; the tissue, surface, blood and thermistor temperatures."""
+    drop from the start; the tissue, surface, blood and thermistor temperatures; the lesion's
+    depth, width and volume (``rows`` as :func:`rfasim.report.summary.timeseries_rows`)."""
     shown = [r for r in rows if r["time_s"] <= rf_duration_s + TIMESERIES_AFTER_RF_S + 1e-9]
     t = np.array([0.0] + [r["time_s"] for r in shown])
-    fig, (power, impedance, temperature) = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    fig, (power, impedance, temperature, lesion) = plt.subplots(4, 1, figsize=(7, 10), sharex=True)
     for key, label in (("power_w", "power [W]"), ("voltage_v", "voltage [V]")):  # constant over each step
         values = [r[key] for r in shown]
         power.plot(t, values[:1] + values, drawstyle="steps-pre", label=label)
@@ -113,9 +114,17 @@ def timeseries_figure(rows: list[dict[str, float]], initial_impedance: float, rf
                               ("max_tissue_surface_temperature_c", "max tissue surface", "--"), ("thermistor_c", "thermistor", "-")):
         temperature.plot(t[1:], [r[key] for r in shown], style, label=label)
     temperature.set_ylabel("T [°C]")
-    temperature.set_xlabel("t [s]")
     temperature.legend(fontsize=8)
-    for ax in (power, impedance, temperature):
+    lesion.plot(t, [0.0] + [r["lesion_depth_mm"] for r in shown], color="C3", label="depth [mm]")
+    lesion.plot(t, [0.0] + [r["lesion_width_mm"] for r in shown], color="C4", label="width [mm]")
+    lesion.set_ylabel("lesion [mm]")
+    lesion.set_xlabel("t [s]")
+    volume = lesion.twinx()
+    volume.plot(t, [0.0] + [r["lesion_volume_mm3"] for r in shown], color="C5", ls="--", label="volume [mm³]")
+    volume.set_ylabel("volume [mm³]")
+    lesion.legend(handles=lesion.get_lines() + volume.get_lines(), fontsize=8, loc="upper left")
+    lesion.set_title("the lesion (cell death) growing")
+    for ax in (power, impedance, temperature, lesion):
         ax.axvline(rf_duration_s, color="0.5", lw=0.8, ls="--")
         ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -187,8 +187,18 @@ def flow_summary(run: RunResult) -> dict:
     }
 
 
+#: the lesion metrics of timeseries.csv's every row (as lesion_<metric>)
+GROWTH_COLUMNS = ("depth_mm", "width_mm", "volume_mm3")
+
+
+def timeseries_rows(run: RunResult) -> list[dict[str, float]]:
+    """The electro-thermal loop's rows with the lesion (configured profile) after each step."""
+    return [row | {f"lesion_{key}": value for key, value in lesion.to_mm().items() if key in GROWTH_COLUMNS}
+            for row, lesion in zip(run.electrothermal.timeseries, run.lesion.growth, strict=True)]
+
+
 def timeseries_csv(run: RunResult) -> str:
-    rows = run.electrothermal.timeseries
+    rows = timeseries_rows(run)
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
     writer.writeheader()

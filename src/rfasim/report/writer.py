@@ -15,7 +15,7 @@ from rfasim.pipeline import RunResult
 from rfasim.report import figures
 from rfasim.report.contact_output import contact_figure, write_contact_vtk
 from rfasim.report.fields import flow_fields, plane_flow, snapshot_fields, write_vtk
-from rfasim.report.summary import summary, timeseries_csv
+from rfasim.report.summary import summary, timeseries_csv, timeseries_rows
 
 
 def checkpoint_folder(out: Path) -> Path:
@@ -80,7 +80,7 @@ def _write_contents(run: RunResult, folder: Path) -> dict:
         folder / "temperature_lesion.png", streamline_starts_mm=starts,
     )
     figures.field_figure(sampled, f"|E| at RF off; tilt {angle:g}°", folder / "electric_field.png")
-    figures.timeseries_figure(et.timeseries, et.initial_impedance, run.scenario.protocol.rf_duration_s, folder / "timeseries.png")
+    figures.timeseries_figure(timeseries_rows(run), et.initial_impedance, run.scenario.protocol.rf_duration_s, folder / "timeseries.png")
     figures.ledger_figure(et.timeseries, run.scenario.protocol.rf_duration_s, folder / "energy_ledger.png")
     return data
 
