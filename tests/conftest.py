@@ -3,14 +3,28 @@
 from __future__ import annotations
 
 import functools
+import os
+import shutil
+import tempfile
 
 import ngsolve as ng
 import pytest
 
-from rfasim.geometry.meshing import MeshedDomain, generate_mesh
+from rfasim.geometry.meshing import MESH_CACHE_ENV, MeshedDomain, generate_mesh
 from rfasim.verification.checks import coarse_scenario
 
 ng.SetNumThreads(2)
+
+#: one mesh cache for the session and every process it starts (CLI subprocesses, dask workers):
+#: the suite meshes the same coarse domains many times (rfasim.geometry.meshing.cached_mesh_path)
+_MESH_CACHE = None if os.environ.get(MESH_CACHE_ENV) else tempfile.mkdtemp(prefix="rfasim-test-meshes-")
+if _MESH_CACHE is not None:
+    os.environ[MESH_CACHE_ENV] = _MESH_CACHE
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if _MESH_CACHE is not None:
+        shutil.rmtree(_MESH_CACHE, ignore_errors=True)
 
 #: a protocol short enough for tests: 3 s of RF, 2 s of relaxation
 SHORT_PROTOCOL = {"rf_duration_s": 3.0, "relaxation_s": 2.0, "time_step_rf_s": 0.5, "time_step_relaxation_s": 1.0}

@@ -28,6 +28,7 @@ def test_run_returns_the_metrics_and_fields_and_writes_what_the_cli_writes(tmp_p
     assert result.metrics["depth_mm"] == pytest.approx(result.run.lesion.damage.depth * 1e3)
     assert result.metrics["depth_mm"] > 0
     assert [row["time_s"] for row in result.timeseries] == pytest.approx([0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0])
+    assert result.timeseries[-1]["lesion_volume_mm3"] == pytest.approx(result.metrics["volume_mm3"])  # timeseries.csv's rows
     assert isinstance(result.temperature_at_rf_off, ng.GridFunction) and result.mesh is prepared.meshed.mesh
     written = json.loads((tmp_path / "api" / "summary.json").read_text())
     assert written["volume_mm3"] == pytest.approx(result.metrics["volume_mm3"])

@@ -187,3 +187,29 @@ def test_wall_refinement_quarters_the_washed_wall_triangles_near_the_tip_and_kee
     far_before = [a for a, r in zip(*_surface_triangles(coarse_mesh, names.TISSUE_TOP)) if r > 9 * MM]
     far_after = [a for a, r in zip(*_surface_triangles(refined, names.TISSUE_TOP)) if r > 9 * MM]
     assert len(far_after) < 2.5 * len(far_before)
+
+
+def test_a_cached_mesh_is_the_generated_one_and_the_cache_key_follows_the_geometry(tmp_path, monkeypatch):
+    from rfasim.geometry.meshing import MESH_CACHE_ENV, cached_mesh_path, generate_mesh
+    monkeypatch.setenv(MESH_CACHE_ENV, str(tmp_path))
+    s = scenario()
+    path = cached_mesh_path(s, 0.0)
+    assert not path.exists()
+    generated = generate_mesh(s).mesh
+    assert path.exists()
+    loaded = generate_mesh(s).mesh
+    assert (loaded.ne, loaded.nv) == (generated.ne, generated.nv)
+    assert loaded.ngmesh.Coordinates().tolist() == generated.ngmesh.Coordinates().tolist()  # both read from the file
+    monkeypatch.delenv(MESH_CACHE_ENV)
+    fresh = generate_mesh(s).mesh  # without the cache: the file rounds at ~1e-17 m
+    assert abs(fresh.ngmesh.Coordinates() - loaded.ngmesh.Coordinates()).max() < 1e-15
+    for name in VERTICAL_VOLUMES:  # curved again from the same shape (measured: equal to ~1e-9)
+        assert volume(loaded, name) == pytest.approx(volume(fresh, name), rel=1e-7), name
+    for name in VERTICAL_AREAS:
+        assert area(loaded, name) == pytest.approx(area(fresh, name), rel=1e-7), name
+    # the protocol does not change the mesh, the tilt and the preset do
+    monkeypatch.setenv(MESH_CACHE_ENV, str(tmp_path))
+    assert cached_mesh_path(scenario(protocol={"power_w": 20.0}), 0.0) == path
+    assert cached_mesh_path(scenario(placement={"angle_deg": 30.0}), 0.0) != path
+    assert cached_mesh_path(scenario(mesh={"resolution": "medium"}), 0.0) != path
+    assert cached_mesh_path(s, -1e-4) != path

@@ -39,7 +39,9 @@ class Result:
 
     @property
     def timeseries(self) -> list[dict[str, float]]:
-        return self.run.electrothermal.timeseries
+        from rfasim.report.summary import timeseries_rows
+
+        return timeseries_rows(self.run)
 
     @property
     def temperature_at_rf_off(self) -> ng.GridFunction:

@@ -425,8 +425,8 @@ class MeshConfig(Section):
         "refinement level (half of it at the second, …); scaled by mesh.size_factor", gt=0, le=5.0,
     )
     wall_refinement_radius_mm: float = quantity(
-        4.5, "mm", "choose: the 30 W / 30 s lesion's surface radius is below ~4 mm (paper Table 2 widths); a 3.5 mm "
-        "electrode lying flat reaches ~4 mm from the tip centre",
+        4.5, "mm", "choose: the calibration case's published width is 7.26 mm (radius 3.6 mm); a 3.5 mm electrode lying "
+        "flat reaches ~4 mm from the tip centre",
         "the wall refinement acts on the washed walls within this distance of the tip sphere's centre", gt=0, le=20.0,
     )
 

@@ -9,6 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import ngsolve as ng
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import netgen.meshing
 import numpy as np
 from scipy.spatial import cKDTree
 from netgen.meshing import BoundaryLayerParameters, MeshingParameters, MeshingStep, NgException
@@ -141,7 +147,9 @@ def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
     ``mesh.geometry_order``, with named subdomains and boundaries (blood–tissue plane at
     ``surface_z`` [m], see domain.layers), and thin element layers on the blood side of the
     tissue–blood interface (:func:`wall_layer_thicknesses`; netgen's prism layers, split into
-    tetrahedra so that every stage sees a tetrahedral mesh)."""
+    tetrahedra so that every stage sees a tetrahedral mesh). With ``RFASIM_MESH_CACHE`` set, a
+    domain meshed before is loaded instead (:func:`cached_mesh_path`): the same vertices and
+    elements, curved again from the same shape."""
     resolution = resolution_of(scenario)
     mm = 1e-3
 
@@ -155,6 +163,52 @@ def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
         return shape, catheter, indentation
 
     shape, catheter, indentation = geometry()
+    cached = cached_mesh_path(scenario, surface_z)
+    if cached is None:
+        ngmesh = _generated(scenario, resolution, shape, catheter, geometry)
+    else:
+        if not cached.exists():
+            _save_atomically(_generated(scenario, resolution, shape, catheter, geometry), cached)
+        # loaded also right after saving: the file rounds the coordinates at ~1e-17 m, and every
+        # process must see the same vertices (the checkpoints' mesh fingerprint)
+        ngmesh = netgen.meshing.Mesh()
+        ngmesh.Load(str(cached))
+        ngmesh.SetGeometry(OCCGeometry(shape))  # the same shape: its faces carry the curving
+    mesh = ng.Mesh(ngmesh)
+    refine_walls(mesh, scenario, catheter.tip_centre)
+    mesh.Curve(scenario.mesh.geometry_order)
+    return MeshedDomain(mesh, indentation, catheter.tip_centre, catheter.axis)
+
+
+#: a folder in which generate_mesh keeps the netgen meshes it made, by scenario and source code,
+#: for processes that mesh the same domains again (the test suite sets it); unset: no cache
+MESH_CACHE_ENV = "RFASIM_MESH_CACHE"
+
+
+def cached_mesh_path(scenario: Scenario, surface_z: float) -> Path | None:
+    """Where the uncurved, unrefined mesh of this domain is kept (None: no cache): named by a hash
+    of everything it depends on (the domain, catheter, placement and mesh sections, the surface
+    height and the package's source fingerprint)."""
+    folder = os.environ.get(MESH_CACHE_ENV)
+    if not folder:
+        return None
+    from rfasim.provenance import source_fingerprint
+
+    data = scenario.model_dump(mode="json")
+    inputs = {key: data[key] for key in ("domain", "catheter", "placement", "mesh")}
+    inputs |= {"surface_z": surface_z, "source": source_fingerprint()}
+    return Path(folder) / f"{hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()[:40]}.vol"
+
+
+def _save_atomically(ngmesh, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.stem}.{os.getpid()}.vol")
+    ngmesh.Save(str(temporary))
+    os.replace(temporary, path)
+
+
+def _generated(scenario: Scenario, resolution: Resolution, shape, catheter, geometry):
+    """netgen's mesh of ``shape`` with the scenario's wall layers, its boundaries named."""
     layers = []
     if scenario.mesh.wall_layer_count:
         surface = OCCGeometry(shape).GenerateMesh(meshing_parameters(resolution, catheter.tip_centre),
@@ -173,10 +227,7 @@ def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
     if layers:
         ngmesh.Split2Tets()
     name_boundaries(ngmesh, scenario)
-    mesh = ng.Mesh(ngmesh)
-    refine_walls(mesh, scenario, catheter.tip_centre)
-    mesh.Curve(scenario.mesh.geometry_order)
-    return MeshedDomain(mesh, indentation, catheter.tip_centre, catheter.axis)
+    return ngmesh
 
 
 #: the walls washed by blood, whose thermal boundary layer (~0.05–0.1 mm at blood's Pr ≈ 24 and
