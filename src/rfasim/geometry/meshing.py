@@ -23,6 +23,7 @@ from netgen.occ import OCCGeometry
 from rfasim.config.schema import Scenario
 from rfasim.geometry import names
 from rfasim.geometry.domain import assemble
+from rfasim.provenance import source_fingerprint
 
 
 @dataclass(frozen=True)
@@ -192,8 +193,6 @@ def cached_mesh_path(scenario: Scenario, surface_z: float) -> Path | None:
     folder = os.environ.get(MESH_CACHE_ENV)
     if not folder:
         return None
-    from rfasim.provenance import source_fingerprint
-
     data = scenario.model_dump(mode="json")
     inputs = {key: data[key] for key in ("domain", "catheter", "placement", "mesh")}
     inputs |= {"surface_z": surface_z, "source": source_fingerprint()}

@@ -251,9 +251,10 @@ class ElectroThermal:
             t = step.t_end
             row = self._record(t, circuit, temperature) | ledger
             loop.timeseries.append(row)
-            loop.peak_blood_temperature = np.maximum(loop.peak_blood_temperature, self.vertex_values(temperature, names.BLOOD))
+            values_by_region = {region: self.vertex_values(temperature, region) for region in (names.TISSUE, names.BLOOD)}
+            loop.peak_blood_temperature = np.maximum(loop.peak_blood_temperature, values_by_region[names.BLOOD])
             for key, (region, limit) in limits.items():
-                values = self.vertex_values(temperature, region)
+                values = values_by_region[region]
                 if loop.first_exceedance_s[key] is None and values.max() > limit:
                     hottest = self._region_vertices[region][int(np.argmax(values))]
                     loop.first_exceedance_s[key] = t
