@@ -27,6 +27,7 @@ from rfasim.physics.celldeath import ArrheniusThreeState, CellDeathModel, ONeill
 from rfasim.physics.electrical import PotentialSolver, joule_heating
 from rfasim.physics.flow import AdvectingVelocity, FlowField, irrigation_rate_ml_min
 from rfasim.physics.ledger import EnergyLedger
+from rfasim.units import mm
 
 
 #: the vertices of the tissue's upper surface (names.TISSUE_UPPER_SURFACE), for ElectroThermal.vertex_values
@@ -258,7 +259,7 @@ class ElectroThermal:
                 if loop.first_exceedance_s[key] is None and values.max() > limit:
                     hottest = self._region_vertices[region][int(np.argmax(values))]
                     loop.first_exceedance_s[key] = t
-                    loop.first_exceedance_location_mm[key] = [float(x) * 1e3 for x in vertex_positions(self.mesh)[hottest]]
+                    loop.first_exceedance_location_mm[key] = [mm(float(x)) for x in vertex_positions(self.mesh)[hottest]]
             if step.power > 0 and t >= scenario.protocol.rf_duration_s - 1e-9:  # the last RF step
                 rf_off = Snapshot(t, temperature, potential_field, loop.cell_state.copy())
                 loop.rf_off_time, loop.rf_off_cell_state = t, rf_off.state

@@ -14,7 +14,7 @@ from rfasim.geometry.tissue import region_tets
 from rfasim.lesion import superlevel_volume
 from rfasim.physics.electrothermal import safety_limits
 from rfasim.pipeline import RunResult
-from rfasim.units import mm
+from rfasim.units import SI_FACTOR, mm
 
 
 def summary(run: RunResult) -> dict:
@@ -154,7 +154,7 @@ def safety_summary(run: RunResult) -> dict:
         volume = (superlevel_volume(tissue.reference_points, tissue.tets, peak_tissue, threshold) if region == names.TISSUE
                   else superlevel_volume(points, blood_tets, peak_blood, threshold))
         report[key] = {"region": region, "threshold_c": threshold, "first_time_s": et.first_exceedance_s[key],
-                       "location_mm": et.first_exceedance_location_mm[key], "volume_mm3": volume * 1e9}
+                       "location_mm": et.first_exceedance_location_mm[key], "volume_mm3": volume / SI_FACTOR["mm^3"]}
     return report
 
 
