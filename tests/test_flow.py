@@ -115,10 +115,10 @@ def test_vectorised_assembly_equals_the_symbolic_forms_on_affine_elements():
     ns = StabilisedNavierStokes(mesh, 1e-2, "inlet|wall", "blood")
     ns.state.components[0].Set(ng.CF((0.5, -0.2, 0.1)))
     ns.state.components[1].Set(ng.x)
-    from rfasim.physics.flow import _TetP1Operator
+    from rfasim.physics.flow.vectorised import TetP1Operator
 
     rhs = ns.state.vec.CreateVector()
-    matrix = _TetP1Operator(mesh, ns.space, "blood", ns.nu).assemble(ns.state.vec, 100.0, rhs)
+    matrix = TetP1Operator(mesh, ns.space, "blood", ns.nu).assemble(ns.state.vec, 100.0, rhs)
     form, linear = ns._form(ns.state.components[0], 100.0, ns.state.components[0])
     form.Assemble()
     linear.Assemble()

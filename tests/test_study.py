@@ -23,10 +23,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from rfasim.study import (
-    CASE_FILES, EXIT_CASES_FAILED, PLANE_FILE, PROGRESS_TOPIC, case_folder, case_key, dask_client, is_complete, load_study,
-    run_case, study_from_data,
-)
+from rfasim.study import case_folder, case_key, dask_client, is_complete, load_study, run_case, study_from_data
+from rfasim.study.case import CASE_FILES, PLANE_FILE, PROGRESS_TOPIC
+from rfasim.study.cli import EXIT_CASES_FAILED
 
 from rfasim.cli import app
 
@@ -229,7 +228,7 @@ def test_rerun_recomputes_nothing(killed_study, monkeypatch):
     def no_cluster(*args, **kwargs):
         raise AssertionError("a cluster was started although every case is cached")
 
-    monkeypatch.setattr("rfasim.study.dask_client", no_cluster)
+    monkeypatch.setattr("rfasim.study.engine.dask_client", no_cluster)
     result = runner.invoke(app, ["study", str(path), "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert "0 computed, 2 reused, 0 failed" in result.stdout
@@ -243,7 +242,7 @@ def test_rerun_after_a_source_change_recomputes_every_case(killed_study, monkeyp
     folder, out = killed_study["folder"], killed_study["out"]
     path = study_file(folder, "[30, 0]", "rerun.toml")
     before = {c.key for c in load_study(path).cases}
-    monkeypatch.setattr("rfasim.study.source_fingerprint", lambda: "the solver changed")
+    monkeypatch.setattr("rfasim.study.spec.source_fingerprint", lambda: "the solver changed")
     changed = load_study(path)
     assert before.isdisjoint(c.key for c in changed.cases)
     result = runner.invoke(app, ["study", str(path), "--workers", "2", "--out", str(out)])
@@ -309,7 +308,7 @@ def test_bad_study_file_exits_2_with_one_line(tmp_path, case, monkeypatch):
     def no_cluster(*args, **kwargs):
         raise AssertionError("a cluster was started for a bad study file")
 
-    monkeypatch.setattr("rfasim.study.dask_client", no_cluster)  # refused before any case is run
+    monkeypatch.setattr("rfasim.study.engine.dask_client", no_cluster)  # refused before any case is run
     result = runner.invoke(app, ["study", str(path), "--out", str(tmp_path / "out")])
     assert result.exit_code == 2, result.output
     lines = [line for line in result.stderr.splitlines() if line.strip()]
@@ -343,7 +342,7 @@ def test_case_files_are_what_completeness_checks():
 def test_unreachable_scheduler_is_one_line(tmp_path, monkeypatch):
 
     path = study_file(tmp_path, "[0]")
-    monkeypatch.setattr("rfasim.study.SCHEDULER_TIMEOUT", "1s")
+    monkeypatch.setattr("rfasim.study.engine.SCHEDULER_TIMEOUT", "1s")
     result = runner.invoke(app, ["study", str(path), "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "out")])
     assert result.exit_code == 2, result.output
     assert result.stderr.strip().splitlines()[-1].startswith("rfasim: error: cannot connect to the dask scheduler tcp://127.0.0.1:9")

@@ -1,0 +1,141 @@
+"""Conservative L2 projection of a velocity onto the divergence-free RT0 fields (hybridised)."""
+
+from __future__ import annotations
+
+import time
+
+import ngsolve as ng
+import numpy as np
+
+from rfasim.physics.flow.settings import FLUID
+
+
+class DivergenceFreeProjection:
+    """L2 projection onto the divergence-free RT0 fields on ``definedon`` with given face fluxes
+    (dof of ``HDiv(order=0, RT=True, definedon)`` → coefficient) and zero flux through ``wall``;
+    faces of the fluid boundary in neither are free (their Lagrange multiplier, a pressure,
+    vanishes: the do-nothing outflow).
+
+    ``method="mixed"``: the RT0/P0 saddle point, UMFPACK. ``"hybrid"`` (same solution): broken RT0
+    and P0 per element, normal continuity by a face multiplier (the pressure trace λ); the
+    element unknowns are condensed and the face system, symmetric and definite, is factorised
+    by sparse Cholesky, about 20× faster (docs/flow.md). The matrix and its factorisation depend
+    only on which faces carry a prescribed flux, so they are built once and reused by every
+    projection with the same prescribed faces (the irrigation phases)."""
+
+    def __init__(self, mesh: ng.Mesh, wall: str, definedon: str = FLUID, method: str = "hybrid"):
+        if method not in ("mixed", "hybrid"):
+            raise ValueError(f"unknown projection method {method!r}")
+        self.mesh, self.wall, self.definedon, self.method = mesh, wall, definedon, method
+        self.flux_space = ng.HDiv(mesh, order=0, RT=True, dirichlet=wall, definedon=definedon)
+        self._prescribed_faces: frozenset[int] | None = None
+        self._inverse = None
+
+    def __call__(self, velocity: ng.CoefficientFunction, normal_flux_dofs: dict[int, float],
+                 timings: dict | None = None) -> ng.GridFunction:
+        start = time.perf_counter()
+        mesh, definedon = self.mesh, self.definedon
+        prescribed_faces = frozenset(normal_flux_dofs)
+        refactor = prescribed_faces != self._prescribed_faces
+        projected = ng.GridFunction(self.flux_space, "velocity")
+        if self.method == "mixed":
+            if refactor:
+                space = self.flux_space * ng.L2(mesh, order=0, definedon=definedon)
+                (u, phi), (v, psi) = space.TnT()
+                form = ng.BilinearForm(space)
+                form += (u * v + phi * ng.div(v) + psi * ng.div(u)) * ng.dx
+                self._space, self._form = space, form.Assemble()
+                free = space.FreeDofs()
+                for dof in normal_flux_dofs:
+                    free[dof] = False
+                self._free = free
+            space, form = self._space, self._form
+            v = space.TestFunction()[0]
+            rhs = ng.LinearForm(space)
+            rhs += velocity * v * ng.dx
+            rhs.Assemble()
+            solution = ng.GridFunction(space)
+            for dof, value in normal_flux_dofs.items():
+                solution.vec[dof] = value
+            r = rhs.vec.CreateVector()
+            r.data = rhs.vec - form.mat * solution.vec
+            assembled = time.perf_counter()
+            if refactor:
+                self._inverse = form.mat.Inverse(self._free, inverse="umfpack")
+            solution.vec.data += self._inverse * r
+            projected.vec.data = solution.components[0].vec
+        else:
+            if refactor:
+                broken = ng.Discontinuous(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
+                pressure = ng.L2(mesh, order=0, definedon=definedon)
+                trace = ng.FacetFESpace(mesh, order=0, definedon=definedon)
+                space = broken * pressure * trace
+                (u, phi, lam), (v, psi, mu) = space.TnT()
+                n = ng.specialcf.normal(mesh.dim)
+                form = ng.BilinearForm(space, condense=True)
+                form += (u * v + phi * ng.div(v) + psi * ng.div(u)) * ng.dx
+                form += (lam * (v * n) + mu * (u * n)) * ng.dx(element_boundary=True)
+                form.Assemble()
+                # λ = 0 (do-nothing) on the faces of the fluid's boundary that are neither wall nor prescribed
+                free = space.FreeDofs(True)
+                offset = broken.ndof + pressure.ndof
+                for d in np.flatnonzero(_do_nothing_facets(mesh, trace, self.wall, normal_flux_dofs, definedon)):
+                    free[offset + int(d)] = False
+                self._space, self._form, self._free, self._broken = space, form, free, broken
+            space, form = self._space, self._form
+            # prescribed fluxes as a conforming RT0 field (its normal trace is nonzero only on those faces)
+            prescribed = ng.GridFunction(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
+            for dof, value in normal_flux_dofs.items():
+                prescribed.vec[dof] = value
+            (v, _, mu) = space.TestFunction()
+            n = ng.specialcf.normal(mesh.dim)
+            rhs = ng.LinearForm(space)
+            rhs += velocity * v * ng.dx
+            rhs += (prescribed * n) * mu * ng.dx(element_boundary=True)
+            rhs.Assemble()
+            solution = ng.GridFunction(space)
+            r = rhs.vec
+            r.data += form.harmonic_extension_trans * r
+            assembled = time.perf_counter()
+            if refactor:
+                self._inverse = form.mat.Inverse(self._free, inverse="sparsecholesky")
+            solution.vec.data = self._inverse * r
+            solution.vec.data += form.harmonic_extension * solution.vec
+            solution.vec.data += form.inner_solve * r
+            projected.vec.data = ng.ConvertOperator(self._broken, self.flux_space) * solution.components[0].vec
+        self._prescribed_faces = prescribed_faces
+        if timings is not None:
+            timings["projection_assembly_s"] = assembled - start
+            timings["projection_solve_s"] = time.perf_counter() - assembled
+        return projected
+
+
+def divergence_free_projection(mesh: ng.Mesh, velocity: ng.CoefficientFunction, normal_flux_dofs: dict[int, float],
+                               wall: str, definedon: str = FLUID, method: str = "hybrid", timings: dict | None = None):
+    """One projection by a new :class:`DivergenceFreeProjection`."""
+    return DivergenceFreeProjection(mesh, wall, definedon, method)(velocity, normal_flux_dofs, timings)
+
+
+def _do_nothing_facets(mesh: ng.Mesh, trace: ng.FESpace, wall: str, prescribed_dofs, definedon: str) -> np.ndarray:
+    """Mask over the dofs of ``trace`` (P0 on the faces of ``definedon``): faces on the boundary
+    of ``definedon`` that are not in ``wall`` and carry no prescribed flux."""
+    mu = trace.TestFunction()
+    n = ng.specialcf.normal(mesh.dim)
+
+    def facet_integral(integrand, measure):
+        form = ng.LinearForm(trace)
+        form += integrand * mu * measure
+        form.Assemble()
+        return form.vec.FV().NumPy().copy()
+
+    boundary = ng.dx(element_boundary=True)
+    total = facet_integral(ng.CF(1.0), boundary)  # (number of elements on the face) × area
+    # Σ_T ∫ n_T vanishes on interior faces (opposite normals), is area · n on boundary faces
+    normal_sum = np.sqrt(sum(facet_integral(n[i], boundary) ** 2 for i in range(mesh.dim)))
+    on_boundary = normal_sum > 0.5 * total
+    on_wall = facet_integral(ng.CF(1.0), ng.ds(definedon=mesh.Boundaries(wall))) != 0
+    marker = ng.GridFunction(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
+    for dof in prescribed_dofs:
+        marker.vec[dof] = 1.0
+    is_prescribed = facet_integral(ng.sqrt((marker * n) ** 2), boundary) != 0
+    return on_boundary & ~on_wall & ~is_prescribed

@@ -1,0 +1,69 @@
+"""Numerical settings of the flow stage and the field it hands on."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import ngsolve as ng
+
+from rfasim.geometry import names
+
+
+#: walls of the fluid (no slip); the channel inlet is a Dirichlet boundary too
+NO_SLIP = (names.TISSUE_TOP, names.ELECTRODE_BLOOD, names.SHAFT_BLOOD, names.BLOOD_TOP, names.IRRIGATION_WALL)
+FLUID = "|".join(names.FLUID)
+
+
+@dataclass(frozen=True)
+class FlowSolverSettings:
+    """Numerical settings of the flow stage (not physics; candidates for the config)."""
+
+    tolerance: float = 1e-4  # Picard: relative change of the velocity per iteration
+    max_iterations: int = 15
+    pseudo_time_step_s: float | None = 2e-3  # Picard with pseudo-time (None: plain Picard)
+    pseudo_time_growth: float = 1.5  # the pseudo-time step grows by this factor per iteration
+    verbose: bool = False
+    krylov_tolerance: float = 1e-10
+    krylov_max_iterations: int = 0  # 0: direct factorisation of every system (see _linear_solver)
+    #: "steady": Picard to a steady state; "transient_mean": implicit-Euler steps from the start
+    #: state, returning the time average of the last ``average_steps`` steps (docs/flow.md).
+    #: Recommended for the pipeline: "transient_mean" with the defaults below (the default stays
+    #: "steady" so that callers passing Picard settings only keep their cost)
+    mode: Literal["steady", "transient_mean"] = "steady"
+    #: transient_mean (docs/flow.md, "Steady or transient"): Δt = 2 ms, 80 ms in all, the last
+    #: 40 ms averaged: 12 % (L2, 5 mm around the tip) from the Δt = 1 ms mean over 60–120 ms
+    time_step_s: float = 2e-3
+    steps: int = 40  # steps in all (development + averaging window)
+    average_steps: int = 20  # the last this many steps are averaged
+    #: transient_mean: GMRes preconditioned by the factorisation of an earlier step (refreshed by
+    #: a rent-or-buy rule, and when GMRes needs more than this many iterations; 0: factorise
+    #: every step). 50: the first step after the jets switch off (0 mL/min) needs ~30 from a zero
+    #: guess, far cheaper than a refresh (docs/flow.md, "The whole flow stage")
+    transient_krylov_max_iterations: int = 50
+    #: also refresh by the rent-or-buy rule (wall-clock Krylov time against the factorisation's);
+    #: False: only when GMRes fails, which does not depend on the machine's load
+    transient_rent_or_buy: bool = True
+    transient_krylov_tolerance: float = 1e-3  # relative to the residual of the step's increment (docs/flow.md)
+    projection: Literal["hybrid", "mixed"] = "hybrid"  # RT0 projection solver (same solution)
+    #: transient_mean: ball around the tip centre of the diagnostic mean_window_change_tip
+    #: (the electrode and its near wake)
+    diagnostic_ball_radius_mm: float = 5.0
+    #: "vectorised": numpy element matrices on affine tetrahedra (3D, order 1; ~10× faster);
+    #: "symbolic": NGSolve forms (any dimension and order, curved elements)
+    assembly: Literal["vectorised", "symbolic"] = "vectorised"
+    #: sparse direct solver of the momentum systems: "superlu" (SciPy, ordering kept, docs/flow.md)
+    #: or "umfpack" (NGSolve)
+    factorization: Literal["superlu", "umfpack"] = "superlu"
+
+
+@dataclass
+class FlowField:
+    """The velocity that advects heat, and what the flow stage measured."""
+
+    velocity: ng.GridFunction  # RT0, exactly divergence-free; zero outside the fluid
+    velocity_h1: ng.GridFunction  # P1 momentum solution (for VTK)
+    pressure: ng.GridFunction  # kinematic pressure p/ρ [m²/s²] (times ρ for Pa)
+    irrigation_ml_min: float
+    inlet_speed: ng.GridFunction  # |w·n| of the saline entering the channel [m/s] (inlet_normal_speed)
+    diagnostics: dict[str, float] = field(default_factory=dict)

@@ -1,0 +1,127 @@
+"""Vectorised (numpy) assembly of the P1/P1 Oseen operator on straight tetrahedra."""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+
+import ngsolve as ng
+import numpy as np
+
+from rfasim.geometry.meshing import vertex_positions
+
+
+class TetP1Operator:
+    """Vectorised (numpy) assembly of the same P1/P1 SUPG/PSPG/LSIC Oseen operator on
+    straight-sided tetrahedra, written into the values of an NGSolve matrix of ``space``.
+
+    About 10× faster than the symbolic assembly, whose cost is dominated by differentiating the
+    stabilisation terms with respect to 17 × 17 proxy components (docs/flow.md). Differences to
+    :meth:`StabilisedNavierStokes._form`: the element geometry is affine (the momentum
+    equation; the conservative projection uses the curved mesh) and τ_M, τ_C are evaluated
+    with the wind at the element centroid. Mass, convection and SUPG integrals of products of
+    P1 functions are exact."""
+
+    def __init__(self, mesh: ng.Mesh, space: ng.FESpace, definedon: str, nu: float):
+        ngmesh = mesh.ngmesh
+        elements = ngmesh.Elements3D().NumPy()
+        materials = set(definedon.split("|"))
+        inside = np.array([ngmesh.GetMaterial(int(i)) in materials for i in range(1, ngmesh.GetNDomains() + 1)])
+        keep = inside[elements["index"] - 1]
+        nodes = elements["nodes"][keep][:, :4].astype(np.int64) - 1
+        self.nodes = nodes
+        self.nu = nu
+        x = vertex_positions(mesh)[nodes]  # (ne, 4, 3), on the moved mesh if it is deformed
+        jac = np.stack([x[:, k] - x[:, 0] for k in (1, 2, 3)], axis=2)  # columns x_k − x_0
+        det = np.linalg.det(jac)
+        inv = np.linalg.inv(jac)  # rows: gradients of λ_1..λ_3
+        grads = np.concatenate([-inv.sum(axis=1, keepdims=True), inv], axis=1)  # (ne, 4, 3)
+        self.grads = grads
+        self.volume = np.abs(det) / 6
+        self.h = np.abs(det) ** (1 / 3)  # ngsolve's specialcf.mesh_size on a tetrahedron
+        scalar_ndof = space.components[0].ndof // 3
+        self.scalar_ndof = scalar_ndof
+        dofs = np.concatenate([nodes + c * scalar_ndof for c in range(4)], axis=1)  # (ne, 16): u_x, u_y, u_z, p
+        self.dofs = dofs
+        self.mass_hat = (np.ones((4, 4)) + np.eye(4)) / 20
+        # positions of the 16 × 16 element entries in the CSR values of the NGSolve matrix
+        structure = ng.BilinearForm(space)
+        (u, p), (v, q) = space.TnT()
+        structure += (u * v + p * q) * ng.dx
+        structure.Assemble()
+        self.matrix = structure.mat
+        _, columns, pointers = self.matrix.CSR()
+        columns = np.asarray(columns, dtype=np.int64)
+        pointers = np.asarray(pointers, dtype=np.int64)
+        ndof = space.ndof
+        keys = np.repeat(np.arange(ndof, dtype=np.int64), np.diff(pointers)) * ndof + columns
+        wanted = (dofs[:, :, None] * ndof + dofs[:, None, :]).ravel()  # [element, row (test), column (trial)]
+        positions = np.searchsorted(keys, wanted)
+        if not np.array_equal(keys[np.minimum(positions, len(keys) - 1)], wanted):
+            raise RuntimeError("element couplings missing from the matrix graph")
+        self.positions = positions.reshape(len(nodes), -1)  # (ne, 256)
+        self.nze = len(keys)
+        # element chunks computed on parallel threads (numpy releases the GIL in its kernels);
+        # ~4 chunks per thread keep the temporaries small
+        threads = max(1, ng.GetNumThreads())
+        bounds = np.linspace(0, len(nodes), 4 * threads + 1).astype(int)
+        self.chunks = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        self.threads = threads
+
+    def _element_matrices(self, wind: np.ndarray, inv_dt: float, elements: slice = slice(None)):
+        """(ne, 16, 16) element matrices [test, trial] of the operator and (ne, 16, 12) of its
+        time part (the right-hand side is that times the previous velocity), for ``elements``."""
+        g, vol, h, nu = self.grads[elements], self.volume[elements], self.h[elements], self.nu
+        ne = len(vol)
+        w = wind  # (ne, 4, 3) nodal wind
+        centre = w.mean(axis=1)
+        speed = np.sqrt((centre**2).sum(axis=1))
+        tau_m = 1 / np.sqrt((2 * inv_dt) ** 2 + (2 * speed / h) ** 2 + 9 * (4 * nu / h**2) ** 2)
+        tau_c = h**2 / (6 * tau_m)
+        mass = vol[:, None, None] * self.mass_hat  # ∫ φ_i φ_j
+        wg = w @ g.transpose(0, 2, 1)  # [k, j] = w_k · ∇φ_j
+        conv = mass @ wg  # [i, j] = ∫ φ_i (w·∇φ_j)
+        supg = wg.transpose(0, 2, 1) @ conv  # ∫ (w·∇φ_i)(w·∇φ_j) = Σ_kl (w_k·∇φ_i) M_kl (w_l·∇φ_j)
+        stiff = vol[:, None, None] * (g @ g.transpose(0, 2, 1))  # ∫ ∇φ_i·∇φ_j
+        mean_conv = vol[:, None] / 4 * wg.sum(axis=1)  # [j] = ∫ w·∇φ_j
+        tm = tau_m[:, None, None]
+        conv_t = conv.transpose(0, 2, 1)  # [i, j] = ∫ (w·∇φ_i) φ_j
+        time_vv = inv_dt * (mass + tm * conv_t)
+        block = time_vv + conv + nu * stiff + tm * supg
+        matrix = np.zeros((ne, 16, 16))
+        lsic = (tau_c * vol)[:, None, None] * g
+        for a in range(3):
+            matrix[:, 4 * a:4 * a + 4, 4 * a:4 * a + 4] += block
+            for b in range(3):  # LSIC: τ_C ∂_a φ_j ∂_b φ_i (trial component a, test component b)
+                matrix[:, 4 * b:4 * b + 4, 4 * a:4 * a + 4] += lsic[:, :, None, b] * g[:, None, :, a]
+            ga = g[:, :, a]
+            # pressure trial, velocity test: −∫ ∂_a φ_i ψ_j + τ ∫ ∂_a ψ_j (w·∇φ_i)
+            matrix[:, 4 * a:4 * a + 4, 12:] = (-ga * (vol[:, None] / 4))[:, :, None] + tm * np.einsum(
+                "ei,ej->eij", mean_conv, ga)
+            # velocity trial, pressure test: ∫ ∂_a φ_j ψ_i + τ ∫ (inv_dt φ_j + w·∇φ_j) ∂_a ψ_i
+            matrix[:, 12:, 4 * a:4 * a + 4] = (ga * (vol[:, None] / 4))[:, None, :] + tm * np.einsum(
+                "ei,ej->eij", ga, inv_dt * vol[:, None] / 4 + mean_conv)
+        matrix[:, 12:, 12:] = tm * stiff
+        time_part = np.zeros((ne, 16, 12))
+        for a in range(3):
+            time_part[:, 4 * a:4 * a + 4, 4 * a:4 * a + 4] = time_vv
+            time_part[:, 12:, 4 * a:4 * a + 4] = tm * inv_dt * np.einsum("ei,e->ei", g[:, :, a], vol / 4)[:, :, None]
+        return matrix, time_part
+
+    def assemble(self, state: ng.BaseVector, inv_dt: float, rhs: ng.BaseVector) -> ng.BaseMatrix:
+        """The operator with the wind = velocity of ``state`` (into :attr:`matrix`) and the
+        right-hand side inv_dt·(u_prev, v + τ test) with u_prev = that velocity (into ``rhs``)."""
+        values = state.FV().NumPy()
+        previous = values[self.dofs[:, :12]]  # (ne, 12) nodal velocity, component-major
+        wind = previous.reshape(-1, 3, 4).transpose(0, 2, 1)  # (ne, 4 nodes, 3)
+
+        def chunk(elements: slice) -> tuple[np.ndarray, np.ndarray]:
+            matrix, time_part = self._element_matrices(wind[elements], inv_dt, elements)
+            element_rhs = np.einsum("eij,ej->ei", time_part, previous[elements])
+            return (np.bincount(self.positions[elements].ravel(), weights=matrix.ravel(), minlength=self.nze),
+                    np.bincount(self.dofs[elements].ravel(), weights=element_rhs.ravel(), minlength=len(values)))
+
+        with ThreadPoolExecutor(self.threads) as pool:
+            parts = list(pool.map(chunk, self.chunks))
+        self.matrix.AsVector().FV().NumPy()[:] = sum(part[0] for part in parts)
+        rhs.FV().NumPy()[:] = sum(part[1] for part in parts)
+        return self.matrix
