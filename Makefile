@@ -5,6 +5,8 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= results/run
 ARGS   ?=
+# one pytest-xdist worker per core, a test file per worker (its module fixtures are built once)
+TEST_WORKERS ?= auto
 
 .PHONY: run test install clean benchmark
 
@@ -22,7 +24,7 @@ run: $(STAMP)
 	$(BIN)/rfasim run --out $(OUT) $(ARGS)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest $(ARGS)
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile $(ARGS)
 
 benchmark: $(STAMP)
 	$(BIN)/python benchmarks/stages.py

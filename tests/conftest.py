@@ -11,9 +11,15 @@ import ngsolve as ng
 import pytest
 
 from rfasim.geometry.meshing import MESH_CACHE_ENV, MeshedDomain, generate_mesh
+from rfasim.threads import THREADS_ENV, thread_count
 from rfasim.verification.checks import coarse_scenario
 
-ng.SetNumThreads(2)
+#: `make test` runs the suite in one pytest-xdist worker per core (by file: a module's fixtures are
+#: built once); each worker and the CLI subprocesses it starts then use one NGSolve thread, since
+#: two threads on a core already busy with another worker are 3-5x slower (BENCHMARKS.md)
+if "PYTEST_XDIST_WORKER" in os.environ:
+    os.environ.setdefault(THREADS_ENV, "1")
+ng.SetNumThreads(thread_count())
 
 #: one mesh cache for the session and every process it starts (CLI subprocesses, dask workers):
 #: the suite meshes the same coarse domains many times (rfasim.geometry.meshing.cached_mesh_path)

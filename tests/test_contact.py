@@ -9,7 +9,6 @@ import functools
 import math
 from dataclasses import replace
 
-import ngsolve as ng
 import numpy as np
 import pytest
 
@@ -30,7 +29,6 @@ from tests.conftest import scenario
 #: whole coarse simulations or solver runs: skipped by the quick development subset (README)
 pytestmark = pytest.mark.slow
 
-ng.SetNumThreads(2)
 
 RADIUS = 2.33e-3 / 2  # 7 Fr tip
 THICKNESS = 20e-3

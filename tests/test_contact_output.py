@@ -13,7 +13,6 @@ from rfasim.materials.costa import COEFFICIENT_SETS, CostaLaw
 from rfasim.physics.contact import GRAM_FORCE, ContactSettings, ContactSolver
 from rfasim.report.contact_output import cauchy_stress_cf, contact_figure, von_mises_cf, write_contact_vtk
 
-ng.SetNumThreads(2)
 
 RADIUS = 2.33e-3 / 2
 LAW = CostaLaw(10.3e3, 500e3, COEFFICIENT_SETS["usyk2002"])

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 
-import ngsolve as ng
 import numpy as np
 import pytest
 

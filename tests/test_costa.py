@@ -16,7 +16,6 @@ from rfasim.materials.costa import COEFFICIENT_SETS, CostaCoefficients, CostaLaw
 from rfasim.verification.checks import hertz_contact
 
 
-ng.SetNumThreads(2)
 
 LAW = CostaLaw(stiffness=10.3e3, bulk_modulus=500e3, b=COEFFICIENT_SETS["usyk2002"])
 

@@ -23,6 +23,7 @@ import ngsolve as ng
 from rfasim import config
 from rfasim.config import Scenario
 from rfasim.pipeline import Configuration, RunResult, StageLog, configure, irrigation_phases, run_scenario
+from rfasim.threads import thread_count
 
 __all__ = ["Result", "load_scenario", "prepare", "run"]
 
@@ -63,7 +64,7 @@ def load_scenario(path: str | Path | None = None, overrides: dict | None = None)
     return config.load_scenario(None if path is None else Path(path), overrides)
 
 
-def prepare(scenario: Scenario, *others: Scenario, threads: int = 2) -> Configuration:
+def prepare(scenario: Scenario, *others: Scenario, threads: int | None = None) -> Configuration:
     """The stages before the electro-thermal one (contact, deformed mesh, flow) of ``scenario``, to
     be shared by runs whose scenarios differ from it only in ``[protocol]``: pass those as
     ``others`` where their irrigation rates differ, so that a flow field is solved for every rate
@@ -71,12 +72,12 @@ def prepare(scenario: Scenario, *others: Scenario, threads: int = 2) -> Configur
     rates: list[float] = []
     for each in (scenario, *others):
         rates += [rate for rate in irrigation_phases(each) if rate not in rates]
-    ng.SetNumThreads(threads)
+    ng.SetNumThreads(thread_count(threads))
     with ng.TaskManager():
         return configure(scenario, StageLog(), rates=rates)
 
 
-def run(scenario: Scenario | str | Path | None = None, out: str | Path | None = None, threads: int = 2,
+def run(scenario: Scenario | str | Path | None = None, out: str | Path | None = None, threads: int | None = None,
         prepared: Configuration | None = None, on_step: Callable[[float, float], None] | None = None) -> Result:
     """Run every stage of ``scenario`` (a Scenario, a TOML path, or None for the defaults) and,
     with ``out``, write the outputs of ``rfasim run`` there (replaced atomically). ``on_step(t,
@@ -87,7 +88,7 @@ def run(scenario: Scenario | str | Path | None = None, out: str | Path | None = 
 
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
-    result = run_scenario(scenario, on_step, threads=threads, configuration=prepared)
+    result = run_scenario(scenario, on_step, threads=thread_count(threads), configuration=prepared)
     if out is None:
         return Result(summary(result), result)
     return Result(write_run(result, Path(out)), result, Path(out).absolute())

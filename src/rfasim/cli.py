@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import sys
 from pathlib import Path
@@ -18,6 +17,7 @@ from rfasim.cli_support import EXIT_BAD_INPUT, EXIT_SOLVER_FAILURE, Resolution, 
 from rfasim.config.schema import Scenario
 from rfasim.physics.checkpoint import CheckpointStore
 from rfasim.study import study_command
+from rfasim.threads import FALLBACK_THREADS, THREADS_ENV
 from rfasim.verification.report import validate_command
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="rfasim: cardiac RF ablation simulator.")
@@ -72,7 +72,7 @@ def run(
     resume: Optional[Path] = typer.Option(
         None, "--resume", help="continue the killed run whose output folder was DIR, from its last checkpoint"
     ),
-    threads: int = typer.Option(min(2, os.cpu_count() or 1), "--threads", help="NGSolve TaskManager threads"),
+    threads: int = typer.Option(FALLBACK_THREADS, "--threads", min=1, envvar=THREADS_ENV, help="NGSolve TaskManager threads"),
 ) -> None:
     """Simulate one ablation and write summary, config, time series, VTK and figures to OUT."""
     from rfasim.report.writer import OutputError, check_writable, checkpoint_folder
@@ -145,7 +145,7 @@ def config(scenario_file: Optional[Path] = ScenarioArg) -> None:
 def calibrate(
     scenario_file: Optional[Path] = ScenarioArg,
     resolution: Optional[Resolution] = ResolutionOpt,
-    threads: int = typer.Option(min(2, os.cpu_count() or 1), "--threads"),
+    threads: int = typer.Option(FALLBACK_THREADS, "--threads", min=1, envvar=THREADS_ENV, help="NGSolve TaskManager threads"),
     cell_death: bool = typer.Option(
         False, "--cell-death", help="fit the paper-10g0 profile's k₁ offset on the calibration case's lesion instead "
         "(runs that whole case once and replays it: ~25 min at medium)",
@@ -184,14 +184,19 @@ def _calibrate_cell_death(scenario: Scenario, threads: int) -> None:
     except STAGE_FAILURES as error:
         fail(f"solver diverged, nothing calibrated: {error}", EXIT_SOLVER_FAILURE)
 
+    def surface(lesion: dict[str, float]) -> str:
+        return f"surface lesion {lesion['surface_width_mm']:.2f} × {lesion['surface_length_mm']:.2f} mm"
+
     def on_trial(offset: float, lesion: dict[str, float]) -> None:
-        log(f"offset {offset:+.3f} K: D {lesion['depth_mm']:.3f} mm, W {lesion['width_mm']:.3f} mm, V {lesion['volume_mm3']:.2f} mm³")
+        log(f"offset {offset:+.3f} K: D {lesion['depth_mm']:.3f} mm, W {lesion['width_mm']:.3f} mm, V {lesion['volume_mm3']:.2f} mm³, "
+            f"{surface(lesion)}")
 
     literature = result.lesion.by_profile["literature"].to_mm()
     fit = fit_forward_offset(scenario, result.solver.tissue, result.electrothermal, literature, on_trial=on_trial)
     for label, lesion in (("literature", fit.literature), ("paper-10g0", fit.calibrated)):
         errors = fit.relative_errors(lesion)
-        print(f"# {label}: " + ", ".join(f"{key} {lesion[key]:.3f} ({100 * errors[key]:+.1f} %)" for key in fit.targets))
+        print(f"# {label}: " + ", ".join(f"{key} {lesion[key]:.3f} ({100 * errors[key]:+.1f} %)" for key in fit.targets)
+              + f", {surface(lesion)}")
     print(f"calibrated_forward_offset_c = {fit.offset_k:.2f}  # [cell_death], {scenario.mesh.resolution} resolution")
 
 

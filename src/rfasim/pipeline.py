@@ -224,7 +224,7 @@ def configure(scenario: Scenario, log: StageLog, flow: bool = True, rates: list[
 
 
 def run_scenario(
-    scenario: Scenario, on_step: Callable[[float, float], None] | None = None, threads: int | None = 2,
+    scenario: Scenario, on_step: Callable[[float, float], None] | None = None, threads: int | None = None,
     checkpoint_folder: Path | None = None, resume: bool = False, on_stage: Callable[[str], None] | None = None,
     configuration: Configuration | None = None,
 ) -> RunResult:

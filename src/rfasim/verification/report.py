@@ -14,6 +14,7 @@ import typer
 
 from rfasim.atomic import write_text
 from rfasim.cli_support import EXIT_SOLVER_FAILURE, fail
+from rfasim.threads import FALLBACK_THREADS, THREADS_ENV
 
 #: validate's exit code when a check fails (the report is still written)
 EXIT_CHECK_FAILED = EXIT_SOLVER_FAILURE
@@ -55,7 +56,7 @@ the expected value. Rerun a single item with `rfasim validate --only NAME --out 
 replace that item's rows of the report already in DIR, the other items are kept.
 
 Criteria: "≥ e − t" for convergence rates (the observed order may exceed the theoretical one),
-"e ± t" absolute, "e ± t rel." relative.
+"≤ e + t" for error bands (the grid-convergence index), "e ± t" absolute, "e ± t rel." relative.
 """
 
 
@@ -75,7 +76,7 @@ def markdown(rows: list[dict], timings: dict[str, float], descriptions: dict[str
              open_failures: dict[str, str] | None = None) -> str:
     """The report: per item its description (the check function's docstring), the reason for a
     known open failure (``open_failures``), and one table per section, in the order of the rows."""
-    criteria = {"at least": "≥ {e} − {t}", "within": "{e} ± {t}", "within relative": "{e} ± {t} rel."}
+    criteria = {"at least": "≥ {e} − {t}", "at most": "≤ {e} + {t}", "within": "{e} ± {t}", "within relative": "{e} ± {t} rel."}
     lines = [INTRODUCTION]
     item = section = None
     for row in rows:
@@ -98,7 +99,7 @@ def markdown(rows: list[dict], timings: dict[str, float], descriptions: dict[str
 def validate_command(
     out: Path = typer.Option(Path("results/validation"), "--out", help="folder for validation.json and validation.md"),
     only: Optional[list[str]] = typer.Option(None, "--only", help="run only this item (repeatable)"),
-    threads: int = typer.Option(2, "--threads", min=1, help="NGSolve TaskManager threads"),
+    threads: int = typer.Option(FALLBACK_THREADS, "--threads", min=1, envvar=THREADS_ENV, help="NGSolve TaskManager threads"),
 ) -> None:
     """Run the verification items of docs/validation.md (manufactured solutions, Hertz, Navier–Stokes
     benchmark, power / energy / mass balances): measured against expected, written to OUT."""
