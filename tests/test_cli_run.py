@@ -79,6 +79,7 @@ def test_summary_and_config_are_consistent(finished_run):
     assert summary["max_power_error"] < 1e-3
     assert summary["depth_mm"] <= summary["isotherm50_depth_mm"] + 1e-9
     assert summary["transmural"] is False  # a ~1 mm lesion in the 20 mm slab
+    assert summary["wall_backing"] == "board"
     assert summary["transmural_margin_mm"] == pytest.approx(20.0 - summary["depth_mm"])
     # 3 s of RF: no 5 s reading; the drop is the start minus the last RF step's impedance
     assert summary["impedance_early_ohm"] is None

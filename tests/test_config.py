@@ -331,6 +331,7 @@ def test_wrong_type_for_a_section():
         ("placement", "angle_deg", -1.0),
         ("placement", "angle_deg", float("nan")),
         ("placement", "tilt_direction", "sideways"),
+        ("domain", "backing", "air"),
         ("mesh", "resolution", "ultra"),
         ("lesion", "threshold", 1.0),
         ("materials", "tissue", {"law_validity_limit_c": 120.0}),

@@ -49,7 +49,17 @@ class DomainConfig(Section):
     tissue_thickness_mm: float = quantity(
         20.0, "mm", "paper §2.1 (an atrial wall is ~1.5–4 mm)", "thickness of the tissue slab (the wall)", ge=1.5,
     )
-    board_thickness_mm: float = quantity(20.0, "mm", "paper §2.1", "thickness of the PMMA board", gt=0)
+    board_thickness_mm: float = quantity(
+        20.0, "mm", "paper §2.1", "thickness of the layer below the wall (the PMMA board, or the blood with backing = 'blood')", gt=0,
+    )
+    backing: Literal["board", "blood"] = option(
+        "board",
+        "what lies below the wall: 'board', the paper's PMMA board on an electrically grounded bottom (the ex vivo "
+        "set-up); 'blood', a still blood pool as behind an interatrial septum (blood's properties, no flow, its outer "
+        "boundaries at body temperature and on the Robin condition like the blood above, no ground; the tissue's "
+        "bottom stays fixed in the contact mechanics; docs/model.md)",
+        "paper §2.1 (board); choose (blood, issue 17)",
+    )
 
 
 class CatheterConfig(Section):
@@ -358,7 +368,7 @@ class ProtocolConfig(Section):
         "thermal relaxation after RF off", ge=0,
     )
     time_step_rf_s: float = quantity(
-        1.0, "s", "choose (docs/validation.md, time_step_convergence: D, W, V within 2 % of Δt → 0)",
+        1.0, "s", "choose (docs/validation.md, time_step_convergence: grid-convergence index of D and W ≤ 1.2 %, of V 3.1 %)",
         "longest time step while RF is on (each segment in equal steps)", gt=0
     )
     time_step_relaxation_s: float = quantity(

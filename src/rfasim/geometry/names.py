@@ -9,7 +9,13 @@ THERMISTOR = "thermistor"
 SHAFT = "shaft"
 
 SUBDOMAINS = (BLOOD, TISSUE, BOARD, ELECTRODE, IRRIGATION, THERMISTOR, SHAFT)
-FLUID = (BLOOD, IRRIGATION)
+FLUID = (BLOOD, IRRIGATION)  # where blood flows
+
+
+def blood_regions(backing: str) -> tuple[str, ...]:
+    """The subdomains that hold blood: the chamber's, and the layer below the wall when
+    ``domain.backing`` is "blood" (that layer keeps the subdomain name BOARD)."""
+    return (BLOOD, BOARD) if backing == "blood" else (BLOOD,)
 
 # boundaries: interfaces are named by the pair of subdomains they separate
 ELECTRODE_BLOOD = "electrode_blood"

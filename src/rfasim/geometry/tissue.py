@@ -14,17 +14,17 @@ import numpy as np
 from rfasim.geometry import names
 
 
-def region_tets(mesh: ng.Mesh, region: str) -> np.ndarray:
-    """(m, 4) vertex indices of the tetrahedra of subdomain ``region``."""
+def region_tets(mesh: ng.Mesh, *regions: str) -> np.ndarray:
+    """(m, 4) vertex indices of the tetrahedra of the subdomains ``regions``."""
     ngmesh = mesh.ngmesh
-    indices = [i for i in range(1, ngmesh.GetNDomains() + 1) if ngmesh.GetMaterial(i) == region]
+    indices = [i for i in range(1, ngmesh.GetNDomains() + 1) if ngmesh.GetMaterial(i) in regions]
     volume = ngmesh.Elements3D().NumPy()
     return volume["nodes"][np.isin(volume["index"], indices), :4].astype(np.int64) - 1
 
 
-def region_vertices(mesh: ng.Mesh, region: str) -> np.ndarray:
-    """Sorted indices of the vertices of subdomain ``region``."""
-    return np.unique(region_tets(mesh, region))
+def region_vertices(mesh: ng.Mesh, *regions: str) -> np.ndarray:
+    """Sorted indices of the vertices of the subdomains ``regions``."""
+    return np.unique(region_tets(mesh, *regions))
 
 
 def boundary_vertices(mesh: ng.Mesh, *boundaries: str) -> np.ndarray:

@@ -28,7 +28,8 @@ class ThermalElectricalLaw(Protocol):
 
 
 def laws_by_subdomain(scenario: Scenario) -> dict[str, ThermalElectricalLaw]:
-    """The law of every subdomain; the irrigation saline is treated as blood (model.md §3)."""
+    """The law of every subdomain; the irrigation saline is treated as blood (model.md §3), and so
+    is the layer below the wall when it is blood (``domain.backing``)."""
     m = scenario.materials
     body = scenario.thermal.body_temperature_c
     blood = Blood(m.blood, body)
@@ -36,7 +37,7 @@ def laws_by_subdomain(scenario: Scenario) -> dict[str, ThermalElectricalLaw]:
         names.BLOOD: blood,
         names.IRRIGATION: blood,
         names.TISSUE: Tissue(m.tissue, body),
-        names.BOARD: Constant(m.board),
+        names.BOARD: blood if scenario.domain.backing == "blood" else Constant(m.board),
         names.ELECTRODE: Constant(m.electrode),
         names.THERMISTOR: Constant(m.thermistor),
         names.SHAFT: Constant(m.shaft),

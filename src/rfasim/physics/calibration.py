@@ -17,17 +17,12 @@ import ngsolve as ng
 from scipy.optimize import brentq, minimize_scalar
 
 from rfasim.config.schema import Scenario
-from rfasim.geometry import names
-from rfasim.physics.electrical import PotentialSolver
+from rfasim.physics.electrical import scenario_potential
 
 
 def system_resistance(mesh: ng.Mesh, scenario: Scenario, sigma: ng.CoefficientFunction, external_resistance: float) -> float:
     """R_sys [Ω] for the Robin resistance ``external_resistance`` [Ω·m²]."""
-    solver = PotentialSolver(
-        mesh, scenario.mesh.element_order, driven=names.ELECTRODE_TOP, ground=names.BOARD_BOTTOM,
-        robin="|".join(names.ROBIN_BOUNDARIES), external_resistance=external_resistance,
-    )
-    return solver.solve_at_power(sigma, scenario.protocol.power_w).impedance
+    return scenario_potential(mesh, scenario, external_resistance).solve_at_power(sigma, scenario.protocol.power_w).impedance
 
 
 def calibrate_external_resistance(

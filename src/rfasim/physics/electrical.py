@@ -10,6 +10,13 @@ With σ frozen the problem is linear in V, so Φ = V·Φ₁ with Φ₁ the solut
 V = sqrt(P / P₁), P₁ = ∫σ|∇Φ₁|² + ∫Γout Φ₁²/R (the Robin condition turns the boundary term into
 Φ²/R). The current I is read from the discrete residual at the driven dofs, so V·I is an
 independent check of the power balance; the system resistance is R_sys = V/I = V²/P.
+
+With blood below the wall instead of the board (``domain.backing = "blood"``), that blood's side
+and bottom join Γout and nothing is grounded: current leaves through every outer boundary of
+blood and tissue towards the dispersive patch. The rest of the body stays the same resistor, so
+R is scaled by the ratio of the two Γout areas: a uniform Φ on Γout then sees the same total
+external resistance R/|Γout| as with the board (without the scaling, the added area alone would
+take the 20 mm slab's R_sys from 121 to 98 Ω; docs/model.md).
 """
 
 from __future__ import annotations
@@ -19,6 +26,8 @@ from dataclasses import dataclass
 import ngsolve as ng
 import numpy as np
 
+from rfasim.config.schema import Scenario
+from rfasim.geometry import names
 from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus, free_mask
 
 
@@ -48,11 +57,11 @@ class PotentialState:
 class PotentialSolver:
     """Discretisation of div(σ∇Φ) = f with Dirichlet, Robin and natural boundaries."""
 
-    def __init__(self, mesh: ng.Mesh, order: int, driven: str, ground: str, robin: str, external_resistance: float):
+    def __init__(self, mesh: ng.Mesh, order: int, driven: str, ground: str | None, robin: str, external_resistance: float):
         self.mesh = mesh
-        self.space = ng.H1(mesh, order=order, dirichlet=f"{driven}|{ground}")
+        self.space = ng.H1(mesh, order=order, dirichlet=driven if ground is None else f"{driven}|{ground}")
         self.driven = mesh.Boundaries(driven)
-        self.ground = mesh.Boundaries(ground)
+        self.ground = None if ground is None else mesh.Boundaries(ground)
         self.robin = mesh.Boundaries(robin)
         self.external_resistance = external_resistance
         self._driven_name = driven
@@ -63,7 +72,7 @@ class PotentialSolver:
         # sum of the P1 hat functions there, i.e. the vertex dofs only (H1 numbers them first; the
         # hierarchical edge and face functions of order ≥ 2 are not part of the constant)
         self._driven_dofs = self._vertex_dofs(self.driven)
-        self._ground_dofs = self._vertex_dofs(self.ground)
+        self._ground_dofs = np.empty(0, dtype=int) if self.ground is None else self._vertex_dofs(self.ground)
 
     def _vertex_dofs(self, region: ng.Region) -> np.ndarray:
         dofs = np.flatnonzero(free_mask(self.space.GetDofs(region)))
@@ -127,10 +136,29 @@ class PotentialSolver:
         )
 
     def ground_current(self, sigma: ng.CoefficientFunction, potential: ng.GridFunction) -> float:
-        """Current [A] into the ground boundary: minus the discrete reaction −Σ_{i ∈ ground} (AΦ)_i."""
+        """Current [A] into the ground boundary: minus the discrete reaction −Σ_{i ∈ ground} (AΦ)_i
+        (0 without a ground)."""
         flux = potential.vec.CreateVector()
         flux.data = self._forms(sigma).mat * potential.vec
         return -float(np.sum(flux.FV().NumPy()[self._ground_dofs]))
+
+
+def scenario_potential(mesh: ng.Mesh, scenario: Scenario, external_resistance: float | None = None) -> PotentialSolver:
+    """The potential problem of the scenario's domain (module doc), with the Robin resistance
+    ``external_resistance`` [Ω·m²] (None: the scenario's)."""
+    robin, ground = names.ROBIN_BOUNDARIES, names.BOARD_BOTTOM
+    if external_resistance is None:
+        external_resistance = scenario.electrical.si("external_resistance_ohm_m2")
+    if scenario.domain.backing == "blood":
+        paper_area = _area(mesh, robin)
+        robin, ground = (*robin, names.BOARD_LATERAL, names.BOARD_BOTTOM), None
+        external_resistance *= _area(mesh, robin) / paper_area
+    return PotentialSolver(mesh, scenario.mesh.element_order, driven=names.ELECTRODE_TOP, ground=ground,
+                           robin="|".join(robin), external_resistance=external_resistance)
+
+
+def _area(mesh: ng.Mesh, boundaries: tuple[str, ...]) -> float:
+    return ng.Integrate(1.0, mesh, ng.BND, definedon=mesh.Boundaries("|".join(boundaries)))
 
 
 def joule_heating(sigma: ng.CoefficientFunction, potential: ng.GridFunction) -> ng.CoefficientFunction:

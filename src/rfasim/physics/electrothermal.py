@@ -24,9 +24,9 @@ from rfasim.materials import laws_by_subdomain
 from rfasim.physics.bioheat import HeatSolver
 from rfasim.physics.checkpoint import CheckpointStore, LoopState
 from rfasim.physics.celldeath import ArrheniusThreeState, CellDeathModel, ONeillThreeState, step_state
-from rfasim.physics.electrical import PotentialSolver, joule_heating
+from rfasim.physics.electrical import joule_heating, scenario_potential
 from rfasim.physics.flow import AdvectingVelocity, FlowField
-from rfasim.physics.ledger import EnergyLedger
+from rfasim.physics.ledger import EnergyLedger, power_regions
 from rfasim.physics.series import FieldRecorder, FieldSeries
 from rfasim.units import mm
 
@@ -222,10 +222,7 @@ class ElectroThermal:
             )
 
         self.conductivity = piecewise("electrical_conductivity")
-        self.potential = PotentialSolver(
-            mesh, order, driven=names.ELECTRODE_TOP, ground=names.BOARD_BOTTOM,
-            robin="|".join(names.ROBIN_BOUNDARIES), external_resistance=scenario.electrical.si("external_resistance_ohm_m2"),
-        )
+        self.potential = scenario_potential(mesh, scenario)
         thermal = scenario.thermal
         # the saline brings its temperature in with it, weakly, where and while it flows in
         # (bioheat module doc): no Dirichlet face on the channel inlet, whose rim is electrode metal
@@ -240,9 +237,11 @@ class ElectroThermal:
             advected_region="|".join(names.FLUID), inflow=inflow,
         )
         self.boundary_temperature = ng.CF(thermal.body_temperature_c)
-        self.ledger = EnergyLedger(self.heat, names.BODY_TEMPERATURE_BOUNDARIES, thermal.body_temperature_c)
+        self.ledger = EnergyLedger(self.heat, names.BODY_TEMPERATURE_BOUNDARIES, thermal.body_temperature_c,
+                                   power_regions(scenario.domain.backing))
         self.tissue = TissueTopology.from_mesh(mesh, reference_points)
-        self._region_vertices = {names.TISSUE: self.tissue.vertices, names.BLOOD: region_vertices(mesh, names.BLOOD),
+        blood = region_vertices(mesh, *names.blood_regions(scenario.domain.backing))
+        self._region_vertices = {names.TISSUE: self.tissue.vertices, names.BLOOD: blood,
                                  TISSUE_SURFACE: boundary_vertices(mesh, *names.TISSUE_UPPER_SURFACE)}
         self._thermistor_volume = ng.Integrate(1, mesh, definedon=mesh.Materials(names.THERMISTOR))
 

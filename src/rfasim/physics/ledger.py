@@ -31,20 +31,26 @@ from rfasim.physics.bioheat import HeatSolver
 from rfasim.physics.electrical import PotentialState
 from rfasim.physics.fem import free_mask
 
-#: where the power is dissipated: the regions of the ledger and the subdomains they sum
-POWER_REGIONS = {
-    "tissue": (names.TISSUE,),
-    "blood": (names.BLOOD,),
-    "saline": (names.IRRIGATION,),
-    "catheter_and_board": (names.ELECTRODE, names.THERMISTOR, names.SHAFT, names.BOARD),
-}
+
+def power_regions(backing: str) -> dict[str, tuple[str, ...]]:
+    """Where the power is dissipated: the regions of the ledger and the subdomains they sum (the
+    layer below the wall counts as blood when it is blood, ``domain.backing``)."""
+    blood = names.blood_regions(backing)
+    return {
+        "tissue": (names.TISSUE,),
+        "blood": blood,
+        "saline": (names.IRRIGATION,),
+        "catheter_and_board": tuple(r for r in (names.ELECTRODE, names.THERMISTOR, names.SHAFT, names.BOARD) if r not in blood),
+    }
 
 
 class EnergyLedger:
     """Evaluates the ledger of each step of ``heat`` (module docstring) on its mesh."""
 
-    def __init__(self, heat: HeatSolver, held_boundaries: tuple[str, ...], body_temperature_c: float):
+    def __init__(self, heat: HeatSolver, held_boundaries: tuple[str, ...], body_temperature_c: float,
+                 regions: dict[str, tuple[str, ...]]):
         self.heat = heat
+        self.regions = regions
         self.mesh = mesh = heat.mesh
         self.body_temperature = body_temperature_c
         p = heat.space.globalorder
@@ -67,15 +73,15 @@ class EnergyLedger:
         ``power_external`` is the power outside) [W], and the relative imbalance. Call right
         after :meth:`HeatSolver.step` (it reads the step's system)."""
         heat, mesh, order = self.heat, self.mesh, self._order
-        row = {f"power_{region}_w": 0.0 for region in (*POWER_REGIONS, "external")}
+        row = {f"power_{region}_w": 0.0 for region in (*self.regions, "external")}
         if potential is not None:
             per_material = dict(zip(mesh.GetMaterials(), ng.Integrate(source.Compile(), mesh, order=self._power_order, region_wise=True)))
-            for region, parts in POWER_REGIONS.items():
+            for region, parts in self.regions.items():
                 row[f"power_{region}_w"] = float(sum(per_material.get(part, 0.0) for part in parts))
             row["power_external_w"] = potential.power_external
         rho_c = heat.heat_capacity(previous)
         heat_terms = {
-            "heat_source_w": sum(row[f"power_{region}_w"] for region in POWER_REGIONS),
+            "heat_source_w": sum(row[f"power_{region}_w"] for region in self.regions),
             "heat_stored_w": ng.Integrate(rho_c * (following - previous) / dt, mesh, order=order),
             "heat_saline_w": -heat.inflow_heat(self.body_temperature),
         }

@@ -36,6 +36,7 @@ def summary(run: RunResult) -> dict:
         **impedance_summary(rows, et.initial_impedance, et.rf_end_s),
         "max_power_error": et.max_power_error,
         **transmurality(damage["depth_mm"], run.scenario.domain.tissue_thickness_mm),
+        "wall_backing": run.scenario.domain.backing,
         "first_exceedance_s": et.first_exceedance_s,
         "safety": safety_summary(run),
         **ledger_summary(rows, et.rf_end_s),
@@ -185,7 +186,7 @@ def safety_summary(run: RunResult) -> dict:
     points = vertex_positions(run.mesh)
     peak_blood = np.full(len(points), outside)
     peak_blood[solver.blood_vertices] = et.peak_blood_temperature
-    blood_tets = region_tets(run.mesh, names.BLOOD)
+    blood_tets = region_tets(run.mesh, *names.blood_regions(run.scenario.domain.backing))
     report = {}
     for key, (region, threshold) in safety_limits(run.scenario).items():
         volume = (superlevel_volume(tissue.reference_points, tissue.tets, peak_tissue, threshold) if region == names.TISSUE
@@ -255,7 +256,7 @@ def human_summary(data: dict) -> str:
         f"cell-death profile {name}: D = {lesion['depth_mm']:.2f} mm, W = {lesion['width_mm']:.2f} mm, V = {lesion['volume_mm3']:.1f} mm³\n"
         for name, lesion in data["lesion_by_cell_death_profile"].items() if name != data["cell_death_calibration"]
     )
-    wall = f"{data['wall_thickness_mm']:g} mm wall: " + (
+    wall = f"{data['wall_thickness_mm']:g} mm wall over {data['wall_backing']}: " + (
         "the lesion is transmural" if data["transmural"] else f"not transmural, {data['transmural_margin_mm']:.2f} mm of it below the lesion")
     early = "" if data["impedance_drop_early_ohm"] is None else \
         f"; {data['impedance_drop_early_ohm']:.1f} Ω after {EARLY_IMPEDANCE_S:g} s"
