@@ -431,3 +431,21 @@ def replay(
     for k, dt in enumerate(np.diff(times)):
         current = step_state(model, current, temperatures_c[k], temperatures_c[k + 1], float(dt), max_substep, max_rate_step)
     return current
+
+
+def half_kill_temperature(model: CellDeathModel, hold_s: float = 30.0, recovery_s: float = 900.0,
+                          recovery_c: float = 37.0, bracket_c: tuple[float, float] = (40.0, 90.0)) -> float:
+    """The temperature T [°C] at which a node held ``hold_s`` at T, then ``recovery_s`` at
+    ``recovery_c``, ends half dead (D = 0.5): the onset of irreversible damage of a parameter
+    set, to be judged against hyperthermia data (docs/calibration.md). The temperature changes
+    in 0.01 s ramps; each interval is one step of :func:`advance`, exact where T is constant."""
+    from scipy.optimize import brentq
+
+    ramp = 0.01
+    times = np.array([0.0, ramp, ramp + hold_s, 2 * ramp + hold_s, 2 * ramp + hold_s + recovery_s])
+
+    def dead_minus_half(temperature_c: float) -> float:
+        history = np.array([[recovery_c], [temperature_c], [temperature_c], [recovery_c], [recovery_c]])
+        return float(replay(model, times, history, max_substep=math.inf)[0, DEAD]) - 0.5
+
+    return float(brentq(dead_minus_half, *bracket_c, xtol=1e-4))
