@@ -100,3 +100,12 @@ def test_merged_report_takes_the_new_rows_and_timings_and_drops_unknown_items():
     rows, timings = merged(previous, [{"item": "a", "v": 3}], {"a": 30.0}, ["b", "a"])
     assert rows == [{"item": "b", "v": 2}, {"item": "a", "v": 3}]
     assert timings == {"b": 20.0, "a": 30.0}
+
+
+@pytest.mark.parametrize("criterion, shown", [("at least", "≥ 2 − 0.25"), ("at most", "≤ 2 + 0.25"), ("within", "2 ± 0.25"),
+                                               ("within relative", "2 ± 0.25 rel.")])
+def test_the_report_writes_every_criterion(criterion, shown):
+    from rfasim.verification.report import markdown
+
+    row = Check("section", "quantity", 1.0, 2.0, 0.25, criterion).row() | {"item": "item"}
+    assert f"| quantity | 1 | {shown} |  |  |" in markdown([row], {"item": 1.0}, {"item": "what it solves"})

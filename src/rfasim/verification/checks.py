@@ -27,7 +27,7 @@ class Check:
     measured: float
     expected: float
     tolerance: float
-    criterion: str  # "at least" | "within" | "within relative"
+    criterion: str  # "at least" | "at most" | "within" | "within relative"
     unit: str = ""
     source: str = ""  # where the expected value comes from
 
@@ -594,9 +594,9 @@ OPEN_FAILURES: dict[str, str] = {
                         "R was calibrated on that case's own meshes, not on the calibration case's; "
                         "they are to be rerun (docs/calibration.md). The committed rows also predate the force "
                         "magnitude, the saline inflow condition and the GCI criterion (2026-12-18)",
-    "time_step_convergence": "V is ~3 % below its Δt → 0 extrapolation at the default steps (order 0.7), and the 20 g / 60° "
-                             "width has no observed order (docs/calibration.md). The committed rows predate the force "
-                             "magnitude, the saline inflow condition and the GCI criterion (2026-12-18)",
+    "time_step_convergence": "V's grid-convergence index at the default steps is 3.1 % (10 g / 0°) and 2.9 % (20 g / 60°), "
+                             "above 2 %: halving Δt still adds ~1 % to V (observed orders 0.67 and 0.71 against the formal 1); "
+                             "D and W are within 1.2 % (rerun 2026-12-19 with the current physics)",
     "sensitivity": "κ = 100 kPa moves the lesion by more than 2 % (docs/calibration.md)",
     "heat_advection_dominated": "the default (advective) crosswind term β h ρc|w·∇Tⁿ|/|∇Tⁿ| adds an O(h) diffusion to "
                                 "smooth solutions: L2 order 0.41 (P1) and 0.33 (P2), 15 % of |T| on the finest mesh, "
