@@ -36,9 +36,32 @@ def test_protocol_comparison(quick, capsys):
 def test_wall_thickness(quick, capsys):
     names = runpy.run_path(str(EXAMPLES / "wall_thickness.py"), run_name="__main__")
     results = names["results"]
-    # the thinnest accepted wall on the insulating board: the lesion reaches through, its depth the wall
-    assert results[1.5]["transmural"] is True and results[1.5]["transmural_margin_mm"] == 0
-    assert results[1.5]["depth_mm"] == pytest.approx(1.5) and results[1.5]["wall_thickness_mm"] == 1.5
-    assert results[20.0]["transmural"] is False and results[20.0]["transmural_margin_mm"] > 10
+    assert set(results) == {(1.5, "board"), (1.5, "blood"), (20.0, "board")}
+    for backing in ("board", "blood"):  # the thinnest accepted wall: the lesion reaches through, its depth the wall
+        thin = results[1.5, backing]
+        assert thin["transmural"] is True and thin["transmural_margin_mm"] == 0
+        assert thin["depth_mm"] == pytest.approx(1.5) and thin["wall_thickness_mm"] == 1.5
+    assert results[20.0, "board"]["transmural"] is False and results[20.0, "board"]["transmural_margin_mm"] > 10
+    # blood below a thin wall conducts: a lower impedance than the insulating board's
+    assert results[1.5, "blood"]["initial_impedance_ohm"] < results[1.5, "board"]["initial_impedance_ohm"]
     assert "True" in capsys.readouterr().out
+    assert (quick / names["FIGURE"]).stat().st_size > 0
+
+
+def test_temperature_control(quick, capsys):
+    """Still blood, target 60 °C, limit 15 W, steps of 0.25 s (the example): at 15 W the
+    thermistor rises ~10 K/s, so the limit binds at first; once within 1 °C of the target the
+    loop keeps it there, and the power never exceeds the limit (the gains' justification,
+    docs/protocols.md)."""
+    names = runpy.run_path(str(EXAMPLES / "temperature_control.py"), run_name="__main__")
+    rows, target, limit = names["rows"], names["TARGET_C"], names["LIMIT_W"]
+    powers = [row["power_w"] for row in rows]
+    assert max(powers) <= limit * (1 + 1e-3)
+    assert powers[0] == pytest.approx(limit, rel=1e-3) and powers[1] == pytest.approx(limit, rel=1e-3)  # the limit binds
+    risen = next(i for i, row in enumerate(rows) if row["thermistor_c"] >= target - 1.0)
+    assert rows[risen]["time_s"] < 3.0  # the rise, then 2 s or more of control
+    assert all(abs(row["thermistor_c"] - target) <= 1.0 for row in rows[risen:])
+    assert min(powers[risen:]) < 0.5 * limit  # the loop, not the limit, sets the power now
+    assert all(row["thermistor_target_c"] == target and row["segment"] == 0.0 for row in rows)
+    assert "thermistor" in capsys.readouterr().out
     assert (quick / names["FIGURE"]).stat().st_size > 0

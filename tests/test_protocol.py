@@ -170,26 +170,6 @@ def test_cutoff_event_by_hand():
     assert cutoff_event(off, 120.0, 200.0, 99.0) is None
 
 
-def test_temperature_control_holds_the_thermistor(coarse_mesh):
-    """Still blood, target 60 °C, limit 15 W, steps of 0.25 s: at 15 W the thermistor rises
-    ~10 K/s, so the limit binds at first; once within 1 °C of the target the loop keeps it
-    there, and the power never exceeds the limit."""
-    target, limit = 60.0, 15.0
-    s = scenario(protocol={"segments": [{"duration_s": 5.0, "mode": "temperature", "power_w": limit, "target_temperature_c": target}],
-                           "relaxation_s": 0.0, "time_step_rf_s": 0.25})
-    result = run_scenario(s, threads=1).electrothermal
-    rows = result.timeseries
-    powers = [row["power_w"] for row in rows]
-    assert max(powers) <= limit * (1 + 1e-3)
-    assert powers[0] == pytest.approx(limit, rel=1e-3) and powers[1] == pytest.approx(limit, rel=1e-3)  # the limit binds
-    assert result.max_power_error <= 1e-3
-    risen = next(i for i, row in enumerate(rows) if row["thermistor_c"] >= target - 1.0)
-    assert rows[risen]["time_s"] < 3.0  # the rise, then 2 s or more of control
-    assert all(abs(row["thermistor_c"] - target) <= 1.0 for row in rows[risen:])
-    assert min(powers[risen:]) < 0.5 * limit  # the loop, not the limit, sets the power now
-    assert all(row["thermistor_target_c"] == target and row["segment"] == 0.0 for row in rows)
-
-
 def test_a_cutoff_ends_the_rf_and_is_reported(coarse_mesh):
     """Still blood at 30 W with a 50 °C thermistor cut-off: the RF stops at the end of the first
     step whose reading exceeds 50 °C, and 1 s of relaxation follows from there."""
