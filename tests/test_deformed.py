@@ -140,6 +140,21 @@ def test_reference_positions_invert_the_displacement(case):
     assert ng.Integrate(1, mesh, definedon=mesh.Materials(names.TISSUE)) == pytest.approx(slab, rel=1e-3)
 
 
+def test_base_points_are_carried_by_the_motion_to_the_lab_points(case):
+    """ξ = base_points(p) satisfies ξ + (0, 0, d(ξ)) = p to its tolerance, near the contact
+    (where d varies most) and far from it, on a vertical line through the tissue, blood and patch."""
+    _, _, domain = case
+    mesh = domain.meshed.mesh
+    tip = np.asarray(domain.meshed.tip_centre)
+    z = np.linspace(-3e-3, tip[2], 40)
+    lab = np.vstack([np.column_stack([np.full_like(z, x), np.zeros_like(z), z]) for x in (tip[0], tip[0] + 1.5e-3, 15e-3)])
+    base = domain.base_points(lab)
+    moved = base[:, 2] + np.asarray(domain.motion(mesh(base[:, 0], base[:, 1], base[:, 2]))).ravel()
+    assert np.array_equal(base[:, :2], lab[:, :2])
+    assert np.abs(moved - lab[:, 2]).max() < 1e-11
+    assert np.abs(base[:, 2] - lab[:, 2]).max() > 0.1 * domain.cut_depth  # the motion is not trivial there
+
+
 def test_lesion_metrics_use_the_reference_coordinates(case):
     """A field that is a half ball of radius 3 mm in *reference* coordinates measures as one."""
     _, contact, domain = case

@@ -105,14 +105,24 @@ class DeformedDomain:
             "mesh_smoothed_vertices": self.smoothed_vertices,
         }
 
-    def base_points(self, points: np.ndarray, iterations: int = 8) -> np.ndarray:
+    def base_points(self, points: np.ndarray, iterations: int = 50, tolerance: float = 1e-12) -> np.ndarray:
         """Base-mesh points (n, 3) that the motion carries to the lab points ``points`` (point
-        location in NGSolve works on the base mesh): ξ_z = p_z − d(ξ), fixed point."""
+        location in NGSolve works on the base mesh): ξ_z = p_z − d(ξ), fixed point, iterated at
+        each point until ξ_z moves by at most ``tolerance`` [m] (or ``iterations`` times): far
+        from the contact, where d hardly varies, after two evaluations; beside the contact rim
+        after ~30 (the points still moving are the only ones located again)."""
         mesh = self.meshed.mesh
         base = np.array(points, dtype=float)
+        active = np.arange(len(base))
         for _ in range(iterations):
-            values = np.asarray(self.motion(mesh(base[:, 0], base[:, 1], base[:, 2]))).ravel()
-            base[:, 2] = points[:, 2] - values
+            at = base[active]
+            values = np.asarray(self.motion(mesh(at[:, 0], at[:, 1], at[:, 2]))).ravel()
+            moved = points[active, 2] - values
+            change = np.abs(moved - at[:, 2])
+            base[active, 2] = moved
+            active = active[change > tolerance]
+            if not active.size:
+                break
         return base
 
 
