@@ -50,8 +50,11 @@ def von_mises_cf(stress: ng.CoefficientFunction) -> ng.CoefficientFunction:
 
 
 def stress_fields(result: ContactResult, law: CostaLaw | None = None) -> dict[str, ng.CoefficientFunction]:
-    """Named fields of the VTK file: displacement [m], σ components and von Mises stress [Pa]."""
-    sigma = cauchy_stress_cf(result, law)
+    """Named fields of the VTK file: displacement [m], σ components and von Mises stress [Pa].
+
+    σ is compiled once: VTKOutput evaluates each field on its own, and the symbolic ∂Ψ/∂F of
+    every component would otherwise be re-evaluated in full (5× slower on the coarse block)."""
+    sigma = cauchy_stress_cf(result, law).Compile()
     fields: dict[str, ng.CoefficientFunction] = {"displacement": result.displacement}
     for name in COMPONENTS:
         fields[f"stress_{name}"] = sigma[_INDEX[name[0]], _INDEX[name[1]]]
