@@ -18,7 +18,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from rfasim.cli import EXIT_BAD_INPUT, app
+from rfasim.cli import app
+from rfasim.cli_support import EXIT_BAD_INPUT
 from rfasim.config import Scenario, build_scenario
 
 RFASIM = Path(sys.executable).with_name("rfasim")

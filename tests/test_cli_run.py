@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from rfasim.cli import EXIT_SOLVER_FAILURE, app
+from rfasim.cli import app
+from rfasim.cli_support import EXIT_SOLVER_FAILURE
 from rfasim.config import build_scenario
 from rfasim.physics import electrothermal
 from tests.conftest import vtu_arrays

@@ -13,7 +13,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from rfasim.config import ConfigError, load_scenario, scenario_to_json, scenario_to_toml
-from rfasim.cli_support import EXIT_BAD_INPUT, EXIT_SOLVER_FAILURE, Resolution, fail  # noqa: F401 (re-exported)
+from rfasim.cli_support import EXIT_SOLVER_FAILURE, Resolution, fail
 from rfasim.config.schema import Scenario
 from rfasim.physics.checkpoint import CheckpointStore
 from rfasim.study import study_command
