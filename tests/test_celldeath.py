@@ -456,7 +456,7 @@ def test_vulnerable_column_is_used():
 def test_half_kill_temperature_leaves_half_the_cells_dead_by_an_independent_integration():
     """30 s at T½, 900 s at 37 °C: D = 0.5 by solve_ivp (the 0.01 s ramps of the replay moved
     aside), and a larger forward offset kills half at a lower temperature."""
-    t_half = half_kill_temperature(ARRHENIUS)
+    t_half = half_kill_temperature(ARRHENIUS, BODY_TEMPERATURE_C)
     state = ARRHENIUS.initial_state(1)[0]
     for temperature, duration in ((t_half, 30.0), (BODY_TEMPERATURE_C, 900.0)):
         solution = solve_ivp(lambda _, y, temperature=temperature: arrhenius_rhs(temperature, y), (0.0, duration), state,
@@ -464,4 +464,4 @@ def test_half_kill_temperature_leaves_half_the_cells_dead_by_an_independent_inte
         state = solution.y[:, -1]
     assert state[DEAD] == pytest.approx(0.5, abs=2e-3)
     assert 45.0 < t_half < 60.0
-    assert half_kill_temperature(dataclasses.replace(ARRHENIUS, forward_temperature_offset_c=4.0)) < t_half - 2.0
+    assert half_kill_temperature(dataclasses.replace(ARRHENIUS, forward_temperature_offset_c=4.0), BODY_TEMPERATURE_C) < t_half - 2.0
