@@ -589,11 +589,11 @@ def sensitivity_study(out: Path) -> list[Check]:
 #: items of the committed report that are known to fail: an open result, not a regression, with
 #: where it is discussed (the report's test requires them to fail, so an entry goes once it passes)
 OPEN_FAILURES: dict[str, str] = {
-    "mesh_convergence": "V is not within 2 % at the default mesh (10 g / 0°: 57.2 against 60.1 mm³ at 0.8 h); "
-                        "the converged resolution is finer than medium. The 20 g / 60° rows predate commit 0e7792e: "
-                        "R was calibrated on that case's own meshes, not on the calibration case's; "
-                        "they are to be rerun (docs/calibration.md). The committed rows also predate the force "
-                        "magnitude, the saline inflow condition and the GCI criterion (2026-12-18)",
+    "mesh_convergence": "no GCI of the default mesh exists or is within 2 % (rerun 2026-12-19 with the current physics): "
+                        "V grows from medium to 0.8 h by 3.1 % (10 g / 0°: 127.8 / 130.5 / 134.5 mm³, the steps growing, "
+                        "not monotonically convergent) and 2.6 % (20 g / 60°: 206.3 / 212.8 / 218.3 mm³, order 0.75); "
+                        "D moves by at most 0.25 % (observed orders above 6, outside [1, 4]); W's GCI is 2.4 % at 20 g / 60°. "
+                        "The converged resolution is finer than medium (issue 16)",
     "time_step_convergence": "V's grid-convergence index at the default steps is 3.1 % (10 g / 0°) and 2.9 % (20 g / 60°), "
                              "above 2 %: halving Δt still adds ~1 % to V (observed orders 0.67 and 0.71 against the formal 1); "
                              "D and W are within 1.2 % (rerun 2026-12-19 with the current physics)",
