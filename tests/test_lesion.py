@@ -27,41 +27,12 @@ from rfasim.lesion import (
     tet_volumes,
 )
 
+from rfasim.verification.lesion_reference import TiltedEllipsoid, box_mesh, measured_tilted_ellipsoid, top_triangles
+
 MM = 1e-3
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def box_mesh(x, y, z):
-    """Structured tetrahedral mesh of the box spanned by the 1-D grids x, y, z.
-
-    Every cube is split into 6 tetrahedra along its main diagonal (Kuhn/Freudenthal
-    subdivision), which is conforming across cubes. Returns (points, tets).
-    """
-    nx, ny, nz = len(x), len(y), len(z)
-    X, Y, Z = np.meshgrid(x, y, z, indexing="ij")
-    points = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1)
-    idx = np.arange(nx * ny * nz).reshape(nx, ny, nz)
-    i, j, k = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1), np.arange(nz - 1), indexing="ij")
-    i, j, k = i.ravel(), j.ravel(), k.ravel()
-    tets = []
-    for perm in itertools.permutations(range(3)):
-        off = np.zeros(3, dtype=int)
-        verts = [idx[i, j, k]]
-        for axis in perm:
-            off[axis] += 1
-            verts.append(idx[i + off[0], j + off[1], k + off[2]])
-        tets.append(np.stack(verts, axis=1))
-    return points, np.concatenate(tets, axis=0)
-
-
-def top_triangles(points, tets, z_top):
-    """Faces of ``tets`` whose three vertices lie on the plane z = z_top."""
-    faces = np.concatenate([tets[:, [0, 1, 2]], tets[:, [0, 1, 3]],
-                            tets[:, [0, 2, 3]], tets[:, [1, 2, 3]]], axis=0)
-    on_top = np.all(np.isclose(points[faces, 2], z_top, rtol=0.0, atol=1e-12), axis=1)
-    return faces[on_top]
 
 
 def signed_volumes(points, tets):
@@ -141,36 +112,18 @@ def test_ellipsoid_cut_by_surface(ellipsoid_mesh, z0):
         assert getattr(got, name) <= ref * (1 + 1e-12), name
 
 
-def test_rotated_offset_ellipsoid_as_a_tilted_lesion(ellipsoid_mesh):
-    """A lesion skewed like a tilted one: semi-axes (3.6, 2.4, 2.0) mm, the long axis tilted 35°
-    in the xz-plane, centred off the axis at (1.0, −0.5, −3.5) mm, inside the tissue. Exact:
-    V = 4/3 π a b c; D = −z₀ + √(a² sin²θ + c² cos²θ) (the ellipsoid's half-extent along z);
-    W = 2 max(√(a² cos²θ + c² sin²θ), b) (its shadow on the xy-plane is the ellipse of the
-    top-left 2×2 block of M⁻¹ = R diag(a², b², c²) Rᵀ)."""
-    points, tets, tris = ellipsoid_mesh
-    a, b, c, theta = 3.6 * MM, 2.4 * MM, 2.0 * MM, math.radians(35.0)
-    x0, y0, z0 = 1.0 * MM, -0.5 * MM, -3.5 * MM
-    dx, dy, dz = (points - np.array([x0, y0, z0])).T
-    along = math.cos(theta) * dx - math.sin(theta) * dz  # the long axis (a)
-    across = math.sin(theta) * dx + math.cos(theta) * dz  # the short axis in the xz-plane (c)
-    u = 1.0 - (along / a) ** 2 - (dy / b) ** 2 - (across / c) ** 2
-    got = measure_lesion(points, tets, u, 0.0, tris, surface_level=0.0)
-    exact = {
-        "volume": 4.0 / 3.0 * math.pi * a * b * c,
-        "depth": -z0 + math.sqrt((a * math.sin(theta)) ** 2 + (c * math.cos(theta)) ** 2),
-        "width": 2 * max(math.sqrt((a * math.cos(theta)) ** 2 + (c * math.sin(theta)) ** 2), b),
-        "surface_width": 0.0,
-    }
-    for name, ref in exact.items():
-        val = getattr(got, name)
-        assert val == pytest.approx(ref, rel=0.01, abs=1e-12), (name, val, ref)
-        assert val <= ref * (1 + 1e-12), name  # the P1 interpolant of a concave quadratic lies below it
-    # the skew: the deepest point lies off the centre, at x − x₀ = −(M⁻¹)_xz / h_z
-    # = (a² − c²) sinθ cosθ / h_z = +1.60 mm (within a quarter of the flat bottom's mesh cells)
-    lp = lesion_points(points, tets, u, 0.0)
-    deepest = lp[np.argmin(lp[:, 2])]
-    h_z = math.sqrt((a * math.sin(theta)) ** 2 + (c * math.cos(theta)) ** 2)
-    assert deepest[0] - x0 == pytest.approx((a**2 - c**2) * math.sin(theta) * math.cos(theta) / h_z, abs=0.3 * MM)
+def test_rotated_offset_ellipsoid_as_a_tilted_lesion():
+    """A lesion skewed like a tilted one (rfasim.verification.lesion_reference): semi-axes
+    (3.6, 2.4, 2.0) mm, the long axis tilted 35° in the xz-plane, centred off the axis at
+    (1.0, −0.5, −3.5) mm, inside the tissue; D, W, V against their closed forms."""
+    ellipsoid = TiltedEllipsoid()
+    exact, got = ellipsoid.exact(), measured_tilted_ellipsoid(ellipsoid)
+    for name in ("volume", "depth", "width", "surface_width"):
+        assert got[name] == pytest.approx(exact[name], rel=0.01, abs=1e-12), (name, got[name], exact[name])
+        assert got[name] <= exact[name] * (1 + 1e-12), name  # the P1 interpolant of a concave quadratic lies below it
+    # the skew: the deepest point lies off the centre (+1.60 mm), within a quarter of the flat bottom's mesh cells
+    assert exact["deepest_offset"] == pytest.approx(1.60 * MM, abs=0.005 * MM)
+    assert got["deepest_offset"] == pytest.approx(exact["deepest_offset"], abs=0.3 * MM)
 
 
 def test_ellipsoid_numbers_are_what_the_docstring_says():

@@ -283,6 +283,27 @@ def hertz_contact() -> list[Check]:
     return checks
 
 
+def tilted_lesion_reference() -> list[Check]:
+    """The lesion metrics at tilt against closed forms: a rotated, offset ellipsoid (semi-axes
+    3.6 / 2.4 / 2.0 mm, the long axis tilted 35° in the xz-plane, centred at (1.0, −0.5, −3.5) mm)
+    interpolated in P1 on a structured box of 0.25 mm cubes (rfasim.verification.lesion_reference):
+    V = 4/3 π a b c, D = −z₀ + h_z, W = 2 max(√(a² cos²θ + c² sin²θ), b), and the deepest point
+    off the centre by (a² − c²) sinθ cosθ / h_z. V, D, W within 1 %, the offset within a quarter
+    of the flat bottom's cells (0.3 mm)."""
+    from rfasim.verification.lesion_reference import TiltedEllipsoid, measured_tilted_ellipsoid
+
+    ellipsoid = TiltedEllipsoid()
+    exact, got = ellipsoid.exact(), measured_tilted_ellipsoid(ellipsoid)
+    section = "Lesion metrics: rotated, offset ellipsoid (a tilted lesion)"
+    source = "closed form (rfasim.verification.lesion_reference)"
+    checks = [Check(section, name, got[key] * scale, exact[key] * scale, 0.01, "within relative", unit, source)
+              for name, key, scale, unit in (("volume", "volume", 1e9, "mm³"), ("depth", "depth", 1e3, "mm"),
+                                             ("width", "width", 1e3, "mm"))]
+    checks.append(Check(section, "x offset of the deepest point from the centre", got["deepest_offset"] * 1e3,
+                        exact["deepest_offset"] * 1e3, 0.3, "within", "mm", source))
+    return checks
+
+
 #: the benchmark's runs: (order, maxh, cylinder h) — P2 on the docs' refined mesh, and P1 (the
 #: pipeline's stabilised order) on that mesh and one twice as fine
 NAVIER_STOKES_BENCHMARK_RUNS = ((2, 0.03, 0.005), (1, 0.03, 0.005), (1, 0.015, 0.0025))
@@ -639,6 +660,7 @@ CHECKS: dict[str, Callable[[], list[Check]]] = {
     "spreading_resistance": spreading_resistance,
     "mass_balance": mass_balance,
     "hertz_contact": hertz_contact,
+    "tilted_lesion_reference": tilted_lesion_reference,
     "navier_stokes_benchmark": navier_stokes_benchmark,
     "flat_plate_nusselt": flat_plate_nusselt,
     "heated_sphere_nusselt": heated_sphere_nusselt,
