@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Callable
 
 import ngsolve as ng
+import numpy as np
 
 from rfasim.verification.mms import Convergence, convergence, heat_error, potential_error
 
@@ -301,6 +302,53 @@ def tilted_lesion_reference() -> list[Check]:
                                              ("width", "width", 1e3, "mm"))]
     checks.append(Check(section, "x offset of the deepest point from the centre", got["deepest_offset"] * 1e3,
                         exact["deepest_offset"] * 1e3, 0.3, "within", "mm", source))
+    return checks
+
+
+#: the tilt and force of the force-control item: the study's most tilted angle, the calibration force
+FORCE_CONTROL_ANGLE_DEG = 60.0
+FORCE_CONTROL_GRAMS = 10.0
+#: how far from the vertical the resultant may point (a tenth of the tilt), and the matching
+#: tolerance of its component along the axis (cos 55° − cos 60° ≈ 0.074)
+RESULTANT_TILT_LIMIT_DEG = 5.0
+RESULTANT_RATIO_TOLERANCE = 0.075
+
+
+def force_control_at_tilt() -> list[Check]:
+    """Force control at 60°, 10 g, for each force component (contact.force_component), coarse
+    patch (contact_h 0.6 mm, the suite's), the default material and push along the axis: the
+    controlled force meets the target within 1 %; the frictionless reaction is normal to the
+    indented tissue, so the resultant points close to the vertical (its tilt at most 5°, a tenth
+    of the catheter's) and its component along the tilted axis is cos 60° = 0.5 of its magnitude
+    within 0.075; magnitude control indents less than push control (at most 0.85 of its δ)."""
+    from dataclasses import replace as replaced
+
+    from rfasim.config import build_scenario
+    from rfasim.physics.contact import GRAM_FORCE, ContactSettings, solver_for
+
+    scenario = build_scenario(overrides={"placement": {"angle_deg": FORCE_CONTROL_ANGLE_DEG}})
+    base = ContactSettings(contact_h_mm=0.6, block_radius_mm=10.0)
+    section = f"Contact: force control at {FORCE_CONTROL_ANGLE_DEG:g}°, {FORCE_CONTROL_GRAMS:g} g (coarse patch)"
+    checks, indentation = [], {}
+    for component in ("magnitude", "push", "vertical"):
+        solver = solver_for(scenario, replaced(base, force_component=component))
+        state = solver.solve_force(FORCE_CONTROL_GRAMS * GRAM_FORCE)
+        vector = np.array(state.force_vector) if state.converged else np.full(3, math.nan)
+        magnitude = float(np.linalg.norm(vector))
+        forces = {"magnitude": magnitude, "push": float(vector @ np.array(state.push_direction)), "vertical": float(-vector[2])}
+        tilt = math.degrees(math.acos(forces["vertical"] / magnitude)) if magnitude > 0 else math.nan
+        indentation[component] = state.indentation * 1e3 if state.converged else math.nan
+        checks += [
+            Check(section, f"{component} control: the {component} force", forces[component] / GRAM_FORCE, FORCE_CONTROL_GRAMS,
+                  0.01, "within relative", "g", "the target (contact.force_component)"),
+            Check(section, f"{component} control: tilt of the resultant from the vertical", tilt, RESULTANT_TILT_LIMIT_DEG, 0.0,
+                  "at most", "deg", "frictionless contact: the reaction is normal to the indented tissue, near the vertical"),
+            Check(section, f"{component} control: push component / magnitude", forces["push"] / magnitude,
+                  math.cos(math.radians(FORCE_CONTROL_ANGLE_DEG)), RESULTANT_RATIO_TOLERANCE, "within", "",
+                  "cos of the catheter tilt for a vertical resultant"),
+        ]
+    checks.append(Check(section, "indentation, magnitude / push control", indentation["magnitude"] / indentation["push"],
+                        0.85, 0.0, "at most", "", "10 g of resultant is less load than 10 g along the axis"))
     return checks
 
 
@@ -660,6 +708,7 @@ CHECKS: dict[str, Callable[[], list[Check]]] = {
     "spreading_resistance": spreading_resistance,
     "mass_balance": mass_balance,
     "hertz_contact": hertz_contact,
+    "force_control_at_tilt": force_control_at_tilt,
     "tilted_lesion_reference": tilted_lesion_reference,
     "navier_stokes_benchmark": navier_stokes_benchmark,
     "flat_plate_nusselt": flat_plate_nusselt,
