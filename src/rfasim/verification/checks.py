@@ -352,6 +352,42 @@ def force_control_at_tilt() -> list[Check]:
     return checks
 
 
+#: the deformed-mesh item's case: the study's most deformed one
+DEFORMED_MESH_CASE = (20.0, 60.0)  # (g, deg)
+
+
+def deformed_mesh_at_tilt() -> list[Check]:
+    """The mesh of the deformed configuration and its reference map at 20 g / 60°, default
+    resolution (contact with its default settings, then geometry/deformed.py): the mesh's
+    tissue–electrode interface has the contact patch's area (within 5 %); no element degenerates
+    (the smallest scaled Jacobian above deformed.MIN_JACOBIAN); the reference map inverts the
+    contact displacement X + u(X) = x at every tissue vertex (to deformed.INVERSE_TOLERANCE); and
+    the deformed tissue keeps the reference slab's volume π r² T (nearly incompressible: 0.1 %)."""
+    from rfasim.config import build_scenario
+    from rfasim.geometry import deformed, names
+    from rfasim.physics.contact import solve_contact
+    from rfasim.pipeline import contact_settings
+
+    grams, angle = DEFORMED_MESH_CASE
+    scenario = build_scenario(overrides={"placement": {"contact_force_g": grams, "angle_deg": angle}})
+    _, contact = solve_contact(scenario, contact_settings(scenario))
+    domain = deformed.deformed_mesh(scenario, contact)
+    mesh = domain.meshed.mesh
+    slab = math.pi * scenario.domain.si("radius_mm") ** 2 * scenario.domain.si("tissue_thickness_mm")
+    volume = ng.Integrate(1, mesh, definedon=mesh.Materials(names.TISSUE))
+    section = f"Deformed mesh, {grams:g} g / {angle:g}°, {scenario.mesh.resolution}"
+    return [
+        Check(section, "tissue–electrode interface area", domain.interface_area * 1e6, contact.contact_area * 1e6, 0.05,
+              "within relative", "mm²", "the contact stage's patch"),
+        Check(section, "smallest scaled Jacobian", domain.min_jacobian, deformed.MIN_JACOBIAN, 0.0, "at least", "",
+              "no degenerate element (deformed.MIN_JACOBIAN)"),
+        Check(section, "reference map residual max |X + u(X) − x|", domain.inverse_residual * 1e6, 0.0,
+              deformed.INVERSE_TOLERANCE * 1e6, "at most", "µm", "the reference map inverts the displacement"),
+        Check(section, "deformed tissue volume", volume * 1e9, slab * 1e9, 1e-3, "within relative", "mm³",
+              "the reference slab π r² T (nearly incompressible tissue)"),
+    ]
+
+
 #: the benchmark's runs: (order, maxh, cylinder h) — P2 on the docs' refined mesh, and P1 (the
 #: pipeline's stabilised order) on that mesh and one twice as fine
 NAVIER_STOKES_BENCHMARK_RUNS = ((2, 0.03, 0.005), (1, 0.03, 0.005), (1, 0.015, 0.0025))
@@ -710,6 +746,7 @@ CHECKS: dict[str, Callable[[], list[Check]]] = {
     "hertz_contact": hertz_contact,
     "force_control_at_tilt": force_control_at_tilt,
     "tilted_lesion_reference": tilted_lesion_reference,
+    "deformed_mesh_at_tilt": deformed_mesh_at_tilt,
     "navier_stokes_benchmark": navier_stokes_benchmark,
     "flat_plate_nusselt": flat_plate_nusselt,
     "heated_sphere_nusselt": heated_sphere_nusselt,
