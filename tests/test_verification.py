@@ -19,7 +19,7 @@ pytestmark = pytest.mark.slow
 
 COMMITTED = Path(__file__).parents[1] / "docs" / "validation.json"
 #: the items the test reruns (seconds each); the others are in the committed report only
-CHEAP_ITEMS = ("potential_convergence", "energy_balance")
+CHEAP_ITEMS = ("potential_convergence", "energy_balance", "tilted_lesion_reference")
 
 runner = CliRunner()
 
