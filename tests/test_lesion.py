@@ -27,7 +27,8 @@ from rfasim.lesion import (
     tet_volumes,
 )
 
-from rfasim.verification.lesion_reference import TiltedEllipsoid, box_mesh, measured_tilted_ellipsoid, top_triangles
+from rfasim.verification.lesion_reference import (TiltedEllipsoid, box_mesh, measured_tilted_ellipsoid, reference_box,
+                                                   top_triangles)
 
 MM = 1e-3
 
@@ -74,11 +75,9 @@ A_ELL, B_ELL, C_ELL = 3.6 * MM, 3.0 * MM, 4.0 * MM
 
 @pytest.fixture(scope="module")
 def ellipsoid_mesh():
-    x = np.linspace(-6 * MM, 6 * MM, 49)
-    z = np.linspace(-8 * MM, 0.0, 33)
-    assert np.isclose(x[1] - x[0], H_ELL) and np.isclose(z[1] - z[0], H_ELL)
-    points, tets = box_mesh(x, x, z)
-    return points, tets, top_triangles(points, tets, 0.0)
+    points, tets, top = reference_box(H_ELL)
+    assert np.isclose(np.ptp(points[:, 0]), 12 * MM) and np.isclose(points[:, 2].min(), -8 * MM)
+    return points, tets, top
 
 
 def ellipsoid_exact(z0):

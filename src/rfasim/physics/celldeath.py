@@ -436,9 +436,10 @@ def replay(
 def half_kill_temperature(model: CellDeathModel, recovery_c: float, hold_s: float = 30.0, recovery_s: float = 900.0,
                           bracket_c: tuple[float, float] = (40.0, 90.0)) -> float:
     """The temperature T [°C] at which a node held ``hold_s`` at T, then ``recovery_s`` at
-    ``recovery_c`` (the body temperature, ``thermal.body_temperature_c``), ends half dead (D = 0.5): the onset of irreversible damage of a parameter
-    set, to be judged against hyperthermia data (docs/calibration.md). The temperature changes
-    in 0.01 s ramps; each interval is one step of :func:`advance`, exact where T is constant."""
+    ``recovery_c`` (the body temperature, ``thermal.body_temperature_c``), ends half dead
+    (D = 0.5): the onset of irreversible damage of a parameter set, to be judged against
+    hyperthermia data (docs/calibration.md). The temperature changes in 0.01 s ramps; each
+    interval is one step of :func:`advance`, exact where T is constant."""
     from scipy.optimize import brentq
 
     ramp = 0.01

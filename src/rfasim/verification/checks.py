@@ -297,9 +297,8 @@ def tilted_lesion_reference() -> list[Check]:
     exact, got = ellipsoid.exact(), measured_tilted_ellipsoid(ellipsoid)
     section = "Lesion metrics: rotated, offset ellipsoid (a tilted lesion)"
     source = "closed form (rfasim.verification.lesion_reference)"
-    checks = [Check(section, name, got[key] * scale, exact[key] * scale, 0.01, "within relative", unit, source)
-              for name, key, scale, unit in (("volume", "volume", 1e9, "mm³"), ("depth", "depth", 1e3, "mm"),
-                                             ("width", "width", 1e3, "mm"))]
+    checks = [Check(section, name, got[name] * scale, exact[name] * scale, 0.01, "within relative", unit, source)
+              for name, scale, unit in (("volume", 1e9, "mm³"), ("depth", 1e3, "mm"), ("width", 1e3, "mm"))]
     checks.append(Check(section, "x offset of the deepest point from the centre", got["deepest_offset"] * 1e3,
                         exact["deepest_offset"] * 1e3, 0.3, "within", "mm", source))
     return checks

@@ -82,16 +82,23 @@ class TiltedEllipsoid:
         }
 
 
-def measured_tilted_ellipsoid(ellipsoid: TiltedEllipsoid, spacing: float = 0.25 * MM) -> dict[str, float]:
-    """The metrics of :func:`rfasim.lesion.measure_lesion` for the ellipsoid's P1 interpolant on a
-    box 12 × 12 × 8 mm of cubes of side ``spacing`` (the keys of :meth:`TiltedEllipsoid.exact`)."""
-    from rfasim.lesion import lesion_points, measure_lesion
-
+def reference_box(spacing: float = 0.25 * MM) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The tissue box of the lesion references, 12 × 12 × 8 mm below z = 0, in cubes of side
+    ``spacing``: (points, tets, the top surface's triangles)."""
     x = np.linspace(-6 * MM, 6 * MM, round(12 * MM / spacing) + 1)
     z = np.linspace(-8 * MM, 0.0, round(8 * MM / spacing) + 1)
     points, tets = box_mesh(x, x, z)
+    return points, tets, top_triangles(points, tets, 0.0)
+
+
+def measured_tilted_ellipsoid(ellipsoid: TiltedEllipsoid, spacing: float = 0.25 * MM) -> dict[str, float]:
+    """The metrics of :func:`rfasim.lesion.measure_lesion` for the ellipsoid's P1 interpolant on
+    :func:`reference_box` (the keys of :meth:`TiltedEllipsoid.exact`)."""
+    from rfasim.lesion import lesion_points, measure_lesion
+
+    points, tets, top = reference_box(spacing)
     u = ellipsoid.field(points)
-    metrics = measure_lesion(points, tets, u, 0.0, top_triangles(points, tets, 0.0), surface_level=0.0)
+    metrics = measure_lesion(points, tets, u, 0.0, top, surface_level=0.0)
     lp = lesion_points(points, tets, u, 0.0)
     return {
         "volume": metrics.volume, "depth": metrics.depth, "width": metrics.width,
