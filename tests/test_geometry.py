@@ -213,3 +213,30 @@ def test_a_cached_mesh_is_the_generated_one_and_the_cache_key_follows_the_geomet
     assert cached_mesh_path(scenario(placement={"angle_deg": 30.0}), 0.0) != path
     assert cached_mesh_path(scenario(mesh={"resolution": "medium"}), 0.0) != path
     assert cached_mesh_path(s, -1e-4) != path
+    assert cached_mesh_path(scenario(mesh={"wall_layer_count": 4}), 0.0) != path
+    # curving, refining and the element order come after the cached mesh: they share it
+    after = {"geometry_order": 1, "element_order": 2, "wall_refinement_levels": 1, "wall_refinement_band_mm": 0.5}
+    assert cached_mesh_path(scenario(mesh=after), 0.0) == path
+
+
+def test_processes_meshing_the_same_domain_take_turns(tmp_path):
+    """The cache's lock: a second holder waits until the first has released it (so a domain that
+    two processes need at once is meshed by one and loaded by the other)."""
+    import threading
+    import time
+
+    from rfasim.geometry.meshing import _generation_lock
+    events = []
+
+    def hold(name: str) -> None:
+        with _generation_lock(tmp_path / "domain.vol"):
+            events.append(f"{name} in")
+            time.sleep(0.2)
+            events.append(f"{name} out")
+
+    threads = [threading.Thread(target=hold, args=(name,)) for name in "ab"]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert events in (["a in", "a out", "b in", "b out"], ["b in", "b out", "a in", "a out"])

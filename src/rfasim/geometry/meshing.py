@@ -8,11 +8,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-import ngsolve as ng
+import fcntl
 import hashlib
 import json
 import os
+from contextlib import contextmanager
 from pathlib import Path
+
+import ngsolve as ng
 
 import netgen.meshing
 import numpy as np
@@ -168,8 +171,9 @@ def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
     if cached is None:
         ngmesh = _generated(scenario, resolution, shape, catheter, geometry)
     else:
-        if not cached.exists():
-            _save_atomically(_generated(scenario, resolution, shape, catheter, geometry), cached)
+        with _generation_lock(cached):  # processes meshing the same domain at once: one meshes, the others load
+            if not cached.exists():
+                _save_atomically(_generated(scenario, resolution, shape, catheter, geometry), cached)
         # loaded also right after saving: the file rounds the coordinates at ~1e-17 m, and every
         # process must see the same vertices (the checkpoints' mesh fingerprint)
         ngmesh = netgen.meshing.Mesh()
@@ -186,17 +190,37 @@ def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
 MESH_CACHE_ENV = "RFASIM_MESH_CACHE"
 
 
+#: the mesh settings applied after netgen's mesh is made or loaded (refine_walls, Curve) or not
+#: used by meshing at all: not part of the cache key
+_SETTINGS_AFTER_MESHING = ("element_order", "geometry_order", "wall_refinement_levels", "wall_refinement_band_mm",
+                           "wall_refinement_radius_mm")
+
+
 def cached_mesh_path(scenario: Scenario, surface_z: float) -> Path | None:
     """Where the uncurved, unrefined mesh of this domain is kept (None: no cache): named by a hash
-    of everything it depends on (the domain, catheter, placement and mesh sections, the surface
-    height and the package's source fingerprint)."""
+    of everything it depends on (the domain, catheter and placement sections, the mesh section
+    but for the settings applied after meshing, the surface height and the package's source
+    fingerprint)."""
     folder = os.environ.get(MESH_CACHE_ENV)
     if not folder:
         return None
     data = scenario.model_dump(mode="json")
-    inputs = {key: data[key] for key in ("domain", "catheter", "placement", "mesh")}
+    inputs = {key: data[key] for key in ("domain", "catheter", "placement")}
+    inputs["mesh"] = {key: value for key, value in data["mesh"].items() if key not in _SETTINGS_AFTER_MESHING}
     inputs |= {"surface_z": surface_z, "source": source_fingerprint()}
     return Path(folder) / f"{hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()[:40]}.vol"
+
+
+@contextmanager
+def _generation_lock(path: Path):
+    """An exclusive lock (``flock``) on a file beside ``path``, held while the block runs."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(f".{path.stem}.lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def _save_atomically(ngmesh, path: Path) -> None:
