@@ -25,7 +25,7 @@ SCENARIO = """
 rf_duration_s = 8.0
 generator_cutoffs = false  # still blood: the thermistor reads the unirrigated electrode
 relaxation_s = 2.0
-time_step_rf_s = 0.5
+time_step_rf_s = 1.0
 time_step_relaxation_s = 1.0
 checkpoint_interval_s = 1.0
 [output]

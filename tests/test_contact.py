@@ -68,9 +68,13 @@ def test_force_target_and_penetration(angle, grams):
 
 @functools.lru_cache(maxsize=None)
 def controlled(component: str, angle: float = 60.0, grams: float = 10.0):
+    """The state under ``grams`` of the ``component`` force and the log of its solver (for the
+    default component, the shared solver of :func:`result`: its log covers every force solved on it)."""
+    if component == COARSE.force_component:
+        return result(angle, grams), solver(angle).log
     law = CostaLaw(10.3e3, 500e3, COEFFICIENT_SETS["usyk2002"])
-    solver = ContactSolver(law, RADIUS, angle, THICKNESS, 40e-3, replace(COARSE, force_component=component))
-    return solver.solve_force(grams * GRAM_FORCE), solver.log
+    own = ContactSolver(law, RADIUS, angle, THICKNESS, 40e-3, replace(COARSE, force_component=component))
+    return own.solve_force(grams * GRAM_FORCE), own.log
 
 
 @pytest.mark.parametrize("component", ["magnitude", "push", "vertical"])

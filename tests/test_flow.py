@@ -60,10 +60,10 @@ def _flow(rate: float):
         return solve_flow(meshed.mesh, sc, meshed, rate, settings=QUICK)
 
 
-@pytest.mark.parametrize("rate", [17.0, 2.0])
-def test_mass_conservation_on_the_catheter_mesh(rate):
-    d = _flow(rate).diagnostics
-    assert [c.quantity for c in mass_balance_checks(d, rate) if not c.passed] == []
+def test_mass_conservation_on_the_catheter_mesh():
+    """At 17 mL/min here; at 2 mL/min in test_later_phases_reuse_the_first_phase_factorisations."""
+    d = _flow(17.0).diagnostics
+    assert [c.quantity for c in mass_balance_checks(d, 17.0) if not c.passed] == []
     assert d["chamber_inflow_m3_s"] > 0
 
 
@@ -79,7 +79,8 @@ def test_transient_mean_conserves_mass_and_reports_its_window():
 
 def test_later_phases_reuse_the_first_phase_factorisations():
     """The phases of one IrrigationFlow share the momentum factorisation (GMRes preconditioned by
-    it) and the projection's: the later phases factorise nothing and still conserve mass. The
+    it) and the projection's: the later phases factorise nothing and still conserve mass (the
+    mass-balance checks of the validate report at 2 mL/min; at 0 mL/min the pores are shut). The
     rent-or-buy refresh is off here: it compares wall-clock times, so on a loaded machine it may
     legitimately refresh (tests/test_fem.py tests that rule with a clock of its own)."""
     sc, meshed = _catheter()
@@ -96,6 +97,8 @@ def test_later_phases_reuse_the_first_phase_factorisations():
         assert d["factorizations"] == 0 and d["krylov_iterations"] > 0
         assert d["irrigation_flux_ml_min"] == pytest.approx(rate, abs=0.01 * 17.0)
         assert abs(d["mass_imbalance"]) < 1e-3
+    assert [c.quantity for c in mass_balance_checks(later[0].diagnostics, 2.0) if not c.passed] == []
+    assert later[0].diagnostics["chamber_inflow_m3_s"] > 0
 
 
 def _box(maxh: float = 0.25) -> ng.Mesh:
