@@ -5,7 +5,8 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= results/run
 ARGS   ?=
-# one pytest-xdist worker per core, a test file per worker (its module fixtures are built once)
+# one pytest-xdist worker per core, a test file per worker (its module fixtures are built once;
+# files that share cached solves together: tests/conftest.py SHARED_WORKER)
 TEST_WORKERS ?= auto
 
 .PHONY: run test install clean benchmark
@@ -24,7 +25,7 @@ run: $(STAMP)
 	$(BIN)/rfasim run --out $(OUT) $(ARGS)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile $(ARGS)
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup $(ARGS)
 
 benchmark: $(STAMP)
 	$(BIN)/python benchmarks/stages.py

@@ -11,6 +11,7 @@ import ngsolve as ng
 import pytest
 
 from rfasim.geometry.meshing import MESH_CACHE_ENV, MeshedDomain, generate_mesh
+from rfasim.physics.flow import FlowField, FlowSolverSettings, solve_flow
 from rfasim.threads import THREADS_ENV, thread_count
 from rfasim.verification.checks import coarse_scenario
 
@@ -26,6 +27,18 @@ ng.SetNumThreads(thread_count())
 _MESH_CACHE = None if os.environ.get(MESH_CACHE_ENV) else tempfile.mkdtemp(prefix="rfasim-test-meshes-")
 if _MESH_CACHE is not None:
     os.environ[MESH_CACHE_ENV] = _MESH_CACHE
+
+
+#: test files that share solves cached in the process (below) run in one pytest-xdist worker:
+#: `make test` distributes the tests by group (--dist loadgroup), each other file its own group
+SHARED_WORKER = {"test_flow": "coarse-flow", "test_coupling": "coarse-flow"}
+
+
+@pytest.hookimpl(tryfirst=True)  # before xdist reads the groups
+def pytest_collection_modifyitems(items):
+    for item in items:
+        module = item.module.__name__.rpartition(".")[2]
+        item.add_marker(pytest.mark.xdist_group(SHARED_WORKER.get(module, module)))
 
 
 def pytest_sessionfinish(session, exitstatus):
@@ -88,3 +101,17 @@ def vtu_arrays(path) -> dict:
     piece = root.find("UnstructuredGrid/Piece")
     assert len(arrays["Points"]) == 3 * int(piece.get("NumberOfPoints")) and len(arrays["types"]) == int(piece.get("NumberOfCells"))
     return arrays
+
+
+#: mass conservation comes from the RT0 projection and the heat coupling needs a plausible
+#: field, not a converged momentum: a few Picard steps
+QUICK_FLOW = FlowSolverSettings(max_iterations=3)
+
+
+@functools.lru_cache(maxsize=None)
+def coarse_flow(irrigation_ml_min: float) -> FlowField:
+    """The blood flow on the coarse 0° mesh with ``irrigation_ml_min`` of saline (QUICK_FLOW),
+    solved once per worker for the files of SHARED_WORKER's "coarse-flow" group."""
+    meshed = meshed_at()
+    with ng.TaskManager():
+        return solve_flow(meshed.mesh, scenario(), meshed, irrigation_ml_min, settings=QUICK_FLOW)

@@ -11,15 +11,12 @@ import pytest
 
 from rfasim.geometry import names
 from rfasim.physics.electrothermal import ElectroThermal
-from rfasim.physics.flow import FlowSolverSettings, solve_flow
 from rfasim.pipeline import irrigation_phases, measure
-from tests.conftest import SHORT_PROTOCOL, meshed_at, scenario
+from tests.conftest import SHORT_PROTOCOL, coarse_flow, meshed_at, scenario
 
 #: whole coarse simulations or solver runs: skipped by the quick development subset (README)
 pytestmark = pytest.mark.slow
 
-#: the RT0 projection makes every field exactly conservative; a few Picard steps suffice here
-QUICK = FlowSolverSettings(max_iterations=3)
 RF_ONLY = SHORT_PROTOCOL | {"relaxation_s": 0.0}
 
 
@@ -34,7 +31,7 @@ def _ablation(irrigation: float | None):
         sc = scenario(protocol=RF_ONLY, flow={"irrigation_rf_ml_min": irrigation})
     with ng.TaskManager():
         if irrigation is not None:
-            flow = {irrigation: solve_flow(mesh, sc, meshed, irrigation, settings=QUICK)}
+            flow = {irrigation: coarse_flow(irrigation)}  # the scenario's protocol does not enter the flow
         solver = ElectroThermal(mesh, sc, flow)
         inlet = boundary_vertex_set(mesh, names.IRRIGATION_INLET)
         lows = [float(solver.initial_temperature().vec.FV().NumPy().min())]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 from dataclasses import replace
 
 import ngsolve as ng
@@ -19,13 +18,10 @@ from rfasim.physics.flow import (
     solve_flow,
 )
 
-#: mass conservation comes from the RT0 projection, not from converging the momentum: a few
-#: Picard steps keep the file under a minute
-QUICK = FlowSolverSettings(max_iterations=3)
 #: a short transient mean: mass conservation does not depend on the window either
 QUICK_MEAN = FlowSolverSettings(mode="transient_mean", steps=3, average_steps=2)
 from rfasim.verification.checks import mass_balance_checks
-from tests.conftest import meshed_at, scenario
+from tests.conftest import coarse_flow, meshed_at, scenario
 
 #: whole coarse simulations or solver runs: skipped by the quick development subset (README)
 pytestmark = pytest.mark.slow
@@ -53,16 +49,9 @@ def _catheter():
     return scenario(), meshed_at()
 
 
-@functools.lru_cache(maxsize=None)
-def _flow(rate: float):
-    sc, meshed = _catheter()
-    with ng.TaskManager():
-        return solve_flow(meshed.mesh, sc, meshed, rate, settings=QUICK)
-
-
 def test_mass_conservation_on_the_catheter_mesh():
     """At 17 mL/min here; at 2 mL/min in test_later_phases_reuse_the_first_phase_factorisations."""
-    d = _flow(17.0).diagnostics
+    d = coarse_flow(17.0).diagnostics
     assert [c.quantity for c in mass_balance_checks(d, 17.0) if not c.passed] == []
     assert d["chamber_inflow_m3_s"] > 0
 
@@ -180,7 +169,7 @@ def test_averaging_a_steady_flow_returns_it():
 def test_velocity_is_divergence_free_and_zero_outside_the_fluid():
     sc, meshed = _catheter()
     mesh = meshed.mesh
-    velocity = _flow(17.0).velocity
+    velocity = coarse_flow(17.0).velocity
     outside = mesh.Materials("tissue|electrode|shaft|board|thermistor")
     assert ng.Integrate(ng.InnerProduct(velocity, velocity), mesh, definedon=outside) == 0.0
     div2 = np.array(ng.Integrate(ng.div(velocity) ** 2, mesh, element_wise=True))
