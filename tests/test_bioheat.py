@@ -120,3 +120,34 @@ def test_supg_and_the_residual_crosswind_term_converge_when_advection_dominates(
                             steps=ADVECTION_DOMINATED_STEPS, dt=ADVECTION_DOMINATED_DT)
         assert study.l2_rates[-1] >= 1 + SUPG_L2_ORDER_GAIN - 0.25, (form, study.l2_rates)
         assert study.l2[-1] < 0.1 * study.l2[0], (form, study.l2)
+
+
+@pytest.mark.parametrize("advected", [False, True], ids=["still", "advected"])
+def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_assembly(advected):
+    """Two halves of a cube, tissue (ρc, k of T) below and a constant material above: the solver
+    that assembles the constant half's mass and conductivity once (constant_regions) has the
+    matrix and the temperatures of the one assembling everything each step, over steps of
+    changing Δt and temperature (and with advection, stabilisation and crosswind diffusion)."""
+    from netgen.occ import Box, Glue, OCCGeometry
+
+    from rfasim.materials.constant import Constant
+
+    lower, upper = Box((0, 0, 0), (1, 1, 0.5)).mat("tissue"), Box((0, 0, 0.5), (1, 1, 1)).mat("blood")
+    mesh = ng.Mesh(OCCGeometry(Glue([lower, upper])).GenerateMesh(maxh=0.25))
+    materials = build_scenario().materials
+    laws = {"tissue": Tissue(materials.tissue, 37.0), "blood": Constant(materials.board)}
+    def piecewise(prop):
+        return lambda T: mesh.MaterialCF({name: getattr(law, prop)(T) for name, law in laws.items()})
+    velocity = ng.CF((1e-3, 2e-4, 0.0)) if advected else None
+    solvers = [HeatSolver(mesh, 1, "", piecewise("heat_capacity"), piecewise("thermal_conductivity"), velocity, constant_regions=regions)
+               for regions in ((), ("blood",))]
+    assert solvers[1].constant_regions == ("blood",) and solvers[0].constant_regions == ()
+    source = 5e6 * ng.IfPos(0.5 - ng.z, 1.0, 0.2) * (1 + ng.x)
+    temperatures = [solver.new_field(37.0) for solver in solvers]
+    for dt in (0.5, 0.5, 2.0, 1.0):
+        temperatures = [solver.step(T, dt, source, ng.CF(37.0)) for solver, T in zip(solvers, temperatures)]
+        whole, split = (solver.form.mat.AsVector().FV().NumPy() for solver in solvers)
+        assert abs(split - whole).max() < 1e-12 * abs(whole).max()
+        values = [T.vec.FV().NumPy() for T in temperatures]
+        assert abs(values[1] - values[0]).max() < 1e-9 * abs(values[0] - 37.0).max()
+    assert abs(values[0] - 37.0).max() > 1.0  # the tissue heated: its coefficients changed between steps

@@ -20,6 +20,9 @@ class ThermalElectricalLaw(Protocol):
     """Volumetric heat capacity ρc [J/(m³K)], thermal conductivity k [W/(mK)], electrical
     conductivity σ [S/m], as functions of temperature [°C]."""
 
+    #: ρc and k do not depend on temperature (the heat solver assembles their matrices once)
+    constant_thermal_properties: bool
+
     def heat_capacity(self, temperature): ...
 
     def thermal_conductivity(self, temperature): ...

@@ -13,6 +13,7 @@ class Blood:
 
     params: BloodMaterial
     body_temperature_c: float
+    constant_thermal_properties = True
 
     def heat_capacity(self, temperature):
         return self.params.density * self.params.specific_heat + 0 * temperature

@@ -12,6 +12,7 @@ class Constant:
     """ρc = ρ·c, k and σ constant."""
 
     params: ConstantMaterial
+    constant_thermal_properties = True
 
     def heat_capacity(self, temperature):
         return self.params.density * self.params.specific_heat + 0 * temperature

@@ -16,6 +16,7 @@ from rfasim.materials._math import capped, exp
 class Tissue:
     params: TissueMaterial
     body_temperature_c: float
+    constant_thermal_properties = False
 
     def _capped(self, temperature):
         return capped(temperature, self.params.law_validity_limit_c)

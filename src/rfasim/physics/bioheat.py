@@ -42,7 +42,7 @@ import ngsolve as ng
 import numpy as np
 
 from rfasim.geometry.meshing import vertex_positions
-from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus
+from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus, stored_entry_positions
 
 PropertyLaw = Callable[[ng.CoefficientFunction], ng.CoefficientFunction]
 
@@ -112,6 +112,7 @@ class HeatSolver:
         shock_capturing_form: str = "advective",
         advected_region: str | None = None,
         inflow: tuple[str, ng.CoefficientFunction, float] | None = None,
+        constant_regions: tuple[str, ...] = (),
     ):
         self.mesh = mesh
         #: the subdomains where the velocity can be non-zero (None: all); the advective and
@@ -144,7 +145,7 @@ class HeatSolver:
         self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=velocity is None, rent_or_buy=velocity is not None)
         self.lagged = ng.GridFunction(self.space, "lagged temperature")
         self._inverse_dt = ng.Parameter(1.0)
-        bonus = curved_quadrature_bonus(mesh)
+        bonus = self._dx_bonus = curved_quadrature_bonus(mesh)
         self._dx = ng.dx(bonus_intorder=bonus)
         region = None if advected_region is None else mesh.Materials(advected_region)
         self._dx_advected = ng.dx(bonus_intorder=bonus, definedon=region)
@@ -155,6 +156,12 @@ class HeatSolver:
         self._k = conductivity(self.lagged)
         self._tau = self._element_constant(self._supg_weight()) if self._advects_stabilised else ng.CF(0.0)
         self.form = self._bilinear_form()
+        #: subdomains whose ρc and k do not depend on temperature: their mass and conductivity
+        #: matrices are assembled once, and each step only the rest (see _assemble_matrix)
+        self.constant_regions = tuple(name for name in constant_regions if name in mesh.GetMaterials())
+        variable = [name for name in mesh.GetMaterials() if name not in self.constant_regions]
+        self._variable_form = self._bilinear_form(mesh.Materials("|".join(variable))) if self.constant_regions and variable else None
+        self._constant_parts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # M_c, K_c, positions of A_v
 
     @property
     def _advects_stabilised(self) -> bool:
@@ -187,11 +194,14 @@ class HeatSolver:
         h = ng.specialcf.mesh_size if self._gradient_length is None else self._gradient_length.field
         return self.shock_capturing * switch * h * strength / norm
 
-    def _bilinear_form(self) -> ng.BilinearForm:
+    def _bilinear_form(self, diffusion_region=None) -> ng.BilinearForm:
+        """The step's matrix: mass and conductivity on ``diffusion_region`` (None: everywhere),
+        the advective and stabilisation terms, the inflow condition."""
         u, v = self.space.TnT()
         rho_c, k = self._rho_c, self._k
         form = ng.BilinearForm(self.space, symmetric=self.velocity is None)
-        form += (rho_c * self._inverse_dt * u * v + k * ng.grad(u) * ng.grad(v)).Compile() * self._dx
+        dx = self._dx if diffusion_region is None else ng.dx(bonus_intorder=self._dx_bonus, definedon=diffusion_region)
+        form += (rho_c * self._inverse_dt * u * v + k * ng.grad(u) * ng.grad(v)).Compile() * dx
         if self.velocity is not None:
             w = self.velocity
             advective = rho_c * (w * ng.grad(u)) * v
@@ -207,6 +217,38 @@ class HeatSolver:
             boundary, beta, _ = self.inflow
             form += beta * u * v * ng.ds(definedon=self.mesh.Boundaries(boundary))
         return form
+
+    def _assemble_matrix(self) -> None:
+        """A = (1/Δt) M_c + K_c + A_v into ``form.mat``: M_c = ∫ρc u v and K_c = ∫k ∇u·∇v over
+        the constant regions, assembled once (on the first step, which assembles the whole
+        form and so fixes the pattern), and A_v, the rest of the form (mass and conductivity
+        elsewhere, advection, stabilisation, inflow), assembled each step: the same matrix as
+        assembling the whole form, to round-off."""
+        if self._variable_form is None or self._constant_parts is None:
+            self.form.Assemble()
+            if self._variable_form is not None:
+                self._constant_parts = self._constant_matrices()
+            return
+        mass, conductivity, positions = self._constant_parts
+        self._variable_form.Assemble()
+        values = self.form.mat.AsVector().FV().NumPy()
+        values[:] = conductivity + self._inverse_dt.Get() * mass
+        values[positions] += self._variable_form.mat.AsVector().FV().NumPy()
+
+    def _constant_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """M_c and K_c as values of ``form.mat``'s stored entries, and where A_v's entries go."""
+        u, v = self.space.TnT()
+        region = ng.dx(bonus_intorder=self._dx_bonus, definedon=self.mesh.Materials("|".join(self.constant_regions)))
+        parts = []
+        for integrand in (self._rho_c * u * v, self._k * ng.grad(u) * ng.grad(v)):
+            form = ng.BilinearForm(self.space, symmetric=self.velocity is None)
+            form += integrand.Compile() * region
+            form.Assemble()
+            values = np.zeros(len(self.form.mat.AsVector()))
+            values[stored_entry_positions(form.mat, self.form.mat)] = form.mat.AsVector().FV().NumPy()
+            parts.append(values)
+        self._variable_form.Assemble()  # for its pattern
+        return parts[0], parts[1], stored_entry_positions(self._variable_form.mat, self.form.mat)
 
     def inflow_heat(self, temperature: ng.CoefficientFunction | float) -> float:
         """Heat the inflow condition adds at ``temperature`` (a field or a value) [W]:
@@ -243,7 +285,7 @@ class HeatSolver:
             self._gradient_length.update(self.lagged)
         for field, coefficient in self._element_coefficients:
             field.Set(coefficient)
-        self.form.Assemble()
+        self._assemble_matrix()
         v = self.space.TestFunction()
         heat = self._rho_c * self._inverse_dt * self.lagged + source
         linear = ng.LinearForm(self.space)

@@ -235,6 +235,7 @@ class ElectroThermal:
             None if self.advecting is None else self.advecting.field, shock_capturing=thermal.shock_capturing,
             shock_capturing_length=thermal.shock_capturing_length, shock_capturing_form=thermal.shock_capturing_form,
             advected_region="|".join(names.FLUID), inflow=inflow,
+            constant_regions=tuple(name for name, law in laws.items() if law.constant_thermal_properties),
         )
         self.boundary_temperature = ng.CF(thermal.body_temperature_c)
         self.ledger = EnergyLedger(self.heat, names.BODY_TEMPERATURE_BOUNDARIES, thermal.body_temperature_c,

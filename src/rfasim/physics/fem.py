@@ -21,6 +21,21 @@ def free_mask(bits: ng.BitArray) -> np.ndarray:
     return np.array(list(bits), dtype=bool)
 
 
+def stored_entry_positions(part: ng.SparseMatrixd, whole: ng.SparseMatrixd) -> np.ndarray:
+    """Where each stored entry of ``part`` is among the stored entries of ``whole`` (the order of
+    ``AsVector()``), matched by (row, column): for adding a matrix assembled on some elements into
+    one assembled on all of them. Every entry of ``part`` must be in ``whole``'s pattern."""
+    rows, cols, _ = whole.COO()
+    keys = np.asarray(rows, dtype=np.int64) * whole.width + np.asarray(cols, dtype=np.int64)
+    order = np.argsort(keys)
+    part_rows, part_cols, _ = part.COO()
+    wanted = np.asarray(part_rows, dtype=np.int64) * whole.width + np.asarray(part_cols, dtype=np.int64)
+    positions = order[np.minimum(np.searchsorted(keys, wanted, sorter=order), len(keys) - 1)]
+    if not np.array_equal(keys[positions], wanted):
+        raise ValueError("the part's pattern is not contained in the whole matrix's")
+    return positions
+
+
 class SuperLUInverse(ng.BaseMatrix):
     """Sparse LU (SciPy's SuperLU) of ``matrix`` on ``freedofs``, applied as an NGSolve operator
     (zero on the other dofs). Fill-reducing ordering on the pattern of A + Aᵀ with diagonal
