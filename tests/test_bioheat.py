@@ -124,16 +124,19 @@ def test_supg_and_the_residual_crosswind_term_converge_when_advection_dominates(
 
 @pytest.mark.parametrize("advected", [False, True], ids=["still", "advected"])
 def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_assembly(advected):
-    """Two halves of a cube, tissue (ρc, k of T) below and a constant material above: the solver
-    that assembles the constant half's mass and conductivity once (constant_regions) has the
-    matrix and the temperatures of the one assembling everything each step, over steps of
-    changing Δt and temperature (and with advection, stabilisation and crosswind diffusion)."""
-    from netgen.occ import Box, Glue, OCCGeometry
+    """Two halves of a cylinder (curved elements, as on the catheter), tissue (ρc, k of T) below
+    and a constant material above: the solver that assembles the constant half's mass and
+    conductivity once (constant_regions) has the matrix and the temperatures of the one
+    assembling everything each step, over steps of changing Δt and temperature (and with
+    advection, stabilisation and crosswind diffusion)."""
+    from netgen.occ import Z, Cylinder, Glue, OCCGeometry
 
     from rfasim.materials.constant import Constant
 
-    lower, upper = Box((0, 0, 0), (1, 1, 0.5)).mat("tissue"), Box((0, 0, 0.5), (1, 1, 1)).mat("blood")
+    lower = Cylinder((0.5, 0.5, 0), Z, r=0.5, h=0.5).mat("tissue")
+    upper = Cylinder((0.5, 0.5, 0.5), Z, r=0.5, h=0.5).mat("blood")
     mesh = ng.Mesh(OCCGeometry(Glue([lower, upper])).GenerateMesh(maxh=0.25))
+    mesh.Curve(2)
     materials = build_scenario().materials
     laws = {"tissue": Tissue(materials.tissue, 37.0), "blood": Constant(materials.board)}
     def piecewise(prop):

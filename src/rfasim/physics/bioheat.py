@@ -236,19 +236,26 @@ class HeatSolver:
         values[positions] += self._variable_form.mat.AsVector().FV().NumPy()
 
     def _constant_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """M_c and K_c as values of ``form.mat``'s stored entries, and where A_v's entries go."""
+        """M_c and K_c as values of ``form.mat``'s stored entries, and where A_v's entries go.
+
+        Both come from the whole form's own integrand with s in place of 1/Δt, assembled at s = 0
+        (K_c) and s = 1 (M_c + K_c): assembled apart, the conduction term would get a lower
+        quadrature order than in the whole form, which differs on curved elements."""
         u, v = self.space.TnT()
         region = ng.dx(bonus_intorder=self._dx_bonus, definedon=self.mesh.Materials("|".join(self.constant_regions)))
+        scale = ng.Parameter(0.0)
+        form = ng.BilinearForm(self.space, symmetric=self.velocity is None)
+        form += (self._rho_c * scale * u * v + self._k * ng.grad(u) * ng.grad(v)).Compile() * region
         parts = []
-        for integrand in (self._rho_c * u * v, self._k * ng.grad(u) * ng.grad(v)):
-            form = ng.BilinearForm(self.space, symmetric=self.velocity is None)
-            form += integrand.Compile() * region
+        for value in (0.0, 1.0):
+            scale.Set(value)
             form.Assemble()
             values = np.zeros(len(self.form.mat.AsVector()))
             values[stored_entry_positions(form.mat, self.form.mat)] = form.mat.AsVector().FV().NumPy()
             parts.append(values)
+        conductivity, mass = parts[0], parts[1] - parts[0]
         self._variable_form.Assemble()  # for its pattern
-        return parts[0], parts[1], stored_entry_positions(self._variable_form.mat, self.form.mat)
+        return mass, conductivity, stored_entry_positions(self._variable_form.mat, self.form.mat)
 
     def inflow_heat(self, temperature: ng.CoefficientFunction | float) -> float:
         """Heat the inflow condition adds at ``temperature`` (a field or a value) [W]:
