@@ -145,6 +145,8 @@ def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_as
     solvers = [HeatSolver(mesh, 1, "", piecewise("heat_capacity"), piecewise("thermal_conductivity"), velocity, constant_regions=regions)
                for regions in ((), ("blood",))]
     assert solvers[1].constant_regions == ("blood",) and solvers[0].constant_regions == ()
+    # and no element coefficient (τ, the crosswind diffusion) is set twice per step for the second form
+    assert len(solvers[1]._element_coefficients) == len(solvers[0]._element_coefficients) == (2 if advected else 0)
     source = 5e6 * ng.IfPos(0.5 - ng.z, 1.0, 0.2) * (1 + ng.x)
     temperatures = [solver.new_field(37.0) for solver in solvers]
     for dt in (0.5, 0.5, 2.0, 1.0):

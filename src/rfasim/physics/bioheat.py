@@ -155,6 +155,7 @@ class HeatSolver:
         self._rho_c = heat_capacity(self.lagged)
         self._k = conductivity(self.lagged)
         self._tau = self._element_constant(self._supg_weight()) if self._advects_stabilised else ng.CF(0.0)
+        self._crosswind = self._element_constant(self._crosswind_diffusion()) if crosswind else None
         self.form = self._bilinear_form()
         #: subdomains whose ρc and k do not depend on temperature: their mass and conductivity
         #: matrices are assembled once, and each step only the rest (see _assemble_matrix)
@@ -211,7 +212,7 @@ class HeatSolver:
                 residual = residual - k * sum(hesse[i, i] for i in range(self.mesh.dim))
             advective += self._tau * residual * (w * ng.grad(v))
             if self._advects_stabilised and self.shock_capturing > 0:
-                advective += self._element_constant(self._crosswind_diffusion()) * ng.grad(u) * ng.grad(v)
+                advective += self._crosswind * ng.grad(u) * ng.grad(v)
             form += advective.Compile() * self._dx_advected
         if self.inflow is not None:
             boundary, beta, _ = self.inflow
