@@ -42,7 +42,7 @@ import ngsolve as ng
 import numpy as np
 
 from rfasim.geometry.meshing import vertex_positions
-from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus, stored_entry_positions
+from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus, entry_positions
 
 PropertyLaw = Callable[[ng.CoefficientFunction], ng.CoefficientFunction]
 
@@ -252,11 +252,11 @@ class HeatSolver:
             scale.Set(value)
             form.Assemble()
             values = np.zeros(len(self.form.mat.AsVector()))
-            values[stored_entry_positions(form.mat, self.form.mat)] = form.mat.AsVector().FV().NumPy()
+            values[entry_positions(self.form.mat, *form.mat.COO()[:2])] = form.mat.AsVector().FV().NumPy()
             parts.append(values)
         conductivity, mass = parts[0], parts[1] - parts[0]
         self._variable_form.Assemble()  # for its pattern
-        return mass, conductivity, stored_entry_positions(self._variable_form.mat, self.form.mat)
+        return mass, conductivity, entry_positions(self.form.mat, *self._variable_form.mat.COO()[:2])
 
     def inflow_heat(self, temperature: ng.CoefficientFunction | float) -> float:
         """Heat the inflow condition adds at ``temperature`` (a field or a value) [W]:

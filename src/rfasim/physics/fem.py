@@ -21,18 +21,17 @@ def free_mask(bits: ng.BitArray) -> np.ndarray:
     return np.array(list(bits), dtype=bool)
 
 
-def stored_entry_positions(part: ng.SparseMatrixd, whole: ng.SparseMatrixd) -> np.ndarray:
-    """Where each stored entry of ``part`` is among the stored entries of ``whole`` (the order of
-    ``AsVector()``), matched by (row, column): for adding a matrix assembled on some elements into
-    one assembled on all of them. Every entry of ``part`` must be in ``whole``'s pattern."""
-    rows, cols, _ = whole.COO()
-    keys = np.asarray(rows, dtype=np.int64) * whole.width + np.asarray(cols, dtype=np.int64)
-    order = np.argsort(keys)
-    part_rows, part_cols, _ = part.COO()
-    wanted = np.asarray(part_rows, dtype=np.int64) * whole.width + np.asarray(part_cols, dtype=np.int64)
-    positions = order[np.minimum(np.searchsorted(keys, wanted, sorter=order), len(keys) - 1)]
-    if not np.array_equal(keys[positions], wanted):
-        raise ValueError("the part's pattern is not contained in the whole matrix's")
+def entry_positions(matrix: ng.SparseMatrixd, rows: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """Where the entries (rows[i], columns[i]) are among ``matrix``'s stored values (its CSR
+    order, that of ``AsVector()``: row by row, columns sorted); every one must be in its pattern."""
+    _, stored_columns, pointers = matrix.CSR()
+    width = matrix.width
+    keys = (np.repeat(np.arange(matrix.height, dtype=np.int64), np.diff(np.asarray(pointers, dtype=np.int64))) * width
+            + np.asarray(stored_columns, dtype=np.int64))
+    wanted = np.asarray(rows, dtype=np.int64) * width + np.asarray(columns, dtype=np.int64)
+    positions = np.searchsorted(keys, wanted)
+    if not np.array_equal(keys[np.minimum(positions, len(keys) - 1)], wanted):
+        raise ValueError("entries missing from the matrix's pattern")
     return positions
 
 

@@ -8,6 +8,7 @@ import ngsolve as ng
 import numpy as np
 
 from rfasim.geometry.meshing import vertex_positions
+from rfasim.physics.fem import entry_positions
 
 
 class TetP1Operator:
@@ -49,17 +50,9 @@ class TetP1Operator:
         structure += (u * v + p * q) * ng.dx
         structure.Assemble()
         self.matrix = structure.mat
-        _, columns, pointers = self.matrix.CSR()
-        columns = np.asarray(columns, dtype=np.int64)
-        pointers = np.asarray(pointers, dtype=np.int64)
-        ndof = space.ndof
-        keys = np.repeat(np.arange(ndof, dtype=np.int64), np.diff(pointers)) * ndof + columns
-        wanted = (dofs[:, :, None] * ndof + dofs[:, None, :]).ravel()  # [element, row (test), column (trial)]
-        positions = np.searchsorted(keys, wanted)
-        if not np.array_equal(keys[np.minimum(positions, len(keys) - 1)], wanted):
-            raise RuntimeError("element couplings missing from the matrix graph")
-        self.positions = positions.reshape(len(nodes), -1)  # (ne, 256)
-        self.nze = len(keys)
+        rows, columns = np.broadcast_arrays(dofs[:, :, None], dofs[:, None, :])  # [element, row (test), column (trial)]
+        self.positions = entry_positions(self.matrix, rows.ravel(), columns.ravel()).reshape(len(nodes), -1)  # (ne, 256)
+        self.nze = len(self.matrix.AsVector())
         # element chunks computed on parallel threads (numpy releases the GIL in its kernels);
         # ~4 chunks per thread keep the temporaries small
         threads = max(1, ng.GetNumThreads())
