@@ -122,13 +122,15 @@ def test_supg_and_the_residual_crosswind_term_converge_when_advection_dominates(
         assert study.l2[-1] < 0.1 * study.l2[0], (form, study.l2)
 
 
-@pytest.mark.parametrize("advected", [False, True], ids=["still", "advected"])
+@pytest.mark.parametrize("advected", [None, "everywhere", "blood"], ids=["still", "advected", "advected-blood"])
 def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_assembly(advected):
     """Two halves of a cylinder (curved elements, as on the catheter), tissue (ρc, k of T) below
     and a constant material above: the solver that assembles the constant half's mass and
     conductivity once (constant_regions) has the matrix and the temperatures of the one
     assembling everything each step, over steps of changing Δt and temperature (and with
-    advection, stabilisation and crosswind diffusion)."""
+    advection, stabilisation and crosswind diffusion). Advected in the constant half only
+    ("blood"), the advective and SUPG terms are assembled only when Δt or the velocity changes;
+    the velocity changes here between the steps of equal Δt."""
     from netgen.occ import Z, Cylinder, Glue, OCCGeometry
 
     from rfasim.materials.constant import Constant
@@ -141,18 +143,31 @@ def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_as
     laws = {"tissue": Tissue(materials.tissue, 37.0), "blood": Constant(materials.board)}
     def piecewise(prop):
         return lambda T: mesh.MaterialCF({name: getattr(law, prop)(T) for name, law in laws.items()})
-    velocity = ng.CF((1e-3, 2e-4, 0.0)) if advected else None
-    solvers = [HeatSolver(mesh, 1, "", piecewise("heat_capacity"), piecewise("thermal_conductivity"), velocity, constant_regions=regions)
+    speed = ng.Parameter(1.0)
+    velocity = None if advected is None else speed * ng.CF((1e-3, 2e-4, 0.0))
+    region = "blood" if advected == "blood" else None
+    solvers = [HeatSolver(mesh, 1, "", piecewise("heat_capacity"), piecewise("thermal_conductivity"), velocity,
+                          advected_region=region, constant_regions=regions)
                for regions in ((), ("blood",))]
-    assert solvers[1].constant_regions == ("blood",) and solvers[0].constant_regions == ()
-    # and no element coefficient (τ, the crosswind diffusion) is set twice per step for the second form
-    assert len(solvers[1]._element_coefficients) == len(solvers[0]._element_coefficients) == (2 if advected else 0)
+    whole_solver, split_solver = solvers
+    assert split_solver.constant_regions == ("blood",) and whole_solver.constant_regions == ()
+    assert split_solver._per_phase == (advected == "blood") and not whole_solver._per_phase
+    # no element coefficient (τ, the crosswind diffusion) is set twice per step by the parts
+    coefficients = [len(solver._step_coefficients) + len(solver._phase_coefficients) for solver in solvers]
+    assert coefficients == ([0, 0] if advected is None else [2, 2])
+    assert len(split_solver._phase_coefficients) == (1 if advected == "blood" else 0)  # τ
     source = 5e6 * ng.IfPos(0.5 - ng.z, 1.0, 0.2) * (1 + ng.x)
     temperatures = [solver.new_field(37.0) for solver in solvers]
-    for dt in (0.5, 0.5, 2.0, 1.0):
+    for dt, factor in ((0.5, 1.0), (0.5, 1.0), (2.0, 1.0), (1.0, 1.0), (1.0, 3.0), (1.0, 3.0)):
+        if factor != speed.Get():
+            speed.Set(factor)
+            for solver in solvers:
+                solver.velocity_changed()
         temperatures = [solver.step(T, dt, source, ng.CF(37.0)) for solver, T in zip(solvers, temperatures)]
         whole, split = (solver.form.mat.AsVector().FV().NumPy() for solver in solvers)
-        assert abs(split - whole).max() < 1e-12 * abs(whole).max()
+        # round-off, amplified by the crosswind diffusion's direction of ∇Tⁿ where ∇Tⁿ ≈ 0
+        # (a part at the wrong quadrature order is off by ~1e-5: session 18's bug)
+        assert abs(split - whole).max() < 1e-10 * abs(whole).max()
         values = [T.vec.FV().NumPy() for T in temperatures]
         assert abs(values[1] - values[0]).max() < 1e-9 * abs(values[0] - 37.0).max()
     assert abs(values[0] - 37.0).max() > 1.0  # the tissue heated: its coefficients changed between steps

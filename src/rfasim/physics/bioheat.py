@@ -96,7 +96,9 @@ class HeatSolver:
     :attr:`lagged` each step) and 1/Δt (a Parameter). With a velocity, τ and the
     shock-capturing diffusion are element-wise constants (their element means, set from Tⁿ at
     each step): the per-point SUPG weight cost ~half of every assembly, and SUPG's τ is an
-    element quantity anyway (it carries h)."""
+    element quantity anyway (it carries h). Where the properties are constant, the matrix is
+    assembled in parts, each only when what it depends on changes (:meth:`_assemble_matrix`);
+    whoever changes the velocity's values calls :meth:`velocity_changed`."""
 
     def __init__(
         self,
@@ -149,31 +151,57 @@ class HeatSolver:
         self._dx = ng.dx(bonus_intorder=bonus)
         region = None if advected_region is None else mesh.Materials(advected_region)
         self._dx_advected = ng.dx(bonus_intorder=bonus, definedon=region)
-        self._element_coefficients: list[tuple[ng.GridFunction, ng.CoefficientFunction]] = []
         crosswind = self._advects_stabilised and shock_capturing > 0
         self._gradient_length = GradientDirectionLength(mesh) if crosswind and shock_capturing_length == "gradient" else None
         self._rho_c = heat_capacity(self.lagged)
         self._k = conductivity(self.lagged)
-        self._tau = self._element_constant(self._supg_weight()) if self._advects_stabilised else ng.CF(0.0)
-        self._crosswind = self._element_constant(self._crosswind_diffusion()) if crosswind else None
-        self.form = self._bilinear_form()
+        materials = mesh.GetMaterials()
         #: subdomains whose ρc and k do not depend on temperature: their mass and conductivity
         #: matrices are assembled once, and each step only the rest (see _assemble_matrix)
-        self.constant_regions = tuple(name for name in constant_regions if name in mesh.GetMaterials())
-        variable = [name for name in mesh.GetMaterials() if name not in self.constant_regions]
-        self._variable_form = self._bilinear_form(mesh.Materials("|".join(variable))) if self.constant_regions and variable else None
-        self._constant_parts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # M_c, K_c, positions of A_v
+        self.constant_regions = tuple(name for name in constant_regions if name in materials)
+        advected = materials if advected_region is None else [
+            name for name, inside in zip(materials, mesh.Materials(advected_region).Mask()) if inside]
+        #: where the advected subdomains all have constant ρc and k, τ and the advective and SUPG
+        #: terms depend only on the velocity and Δt: they are refreshed when one of them changes
+        #: (:meth:`velocity_changed`), and only the crosswind diffusion each step
+        self._per_phase = velocity is not None and bool(self.constant_regions) and all(
+            name in self.constant_regions for name in advected)
+        self._step_coefficients: list[tuple[ng.GridFunction, ng.CoefficientFunction]] = []
+        self._phase_coefficients: list[tuple[ng.GridFunction, ng.CoefficientFunction]] = []
+        self._tau = self._element_constant(self._supg_weight(), self._per_phase) if self._advects_stabilised else ng.CF(0.0)
+        self._crosswind = self._element_constant(self._crosswind_diffusion(), False) if crosswind else None
+        self.form = self._bilinear_form(self._diffusion_terms(), self._advective_terms(crosswind=True), self._inflow_term())
+        variable = [name for name in materials if name not in self.constant_regions]
+        diffusion = [self._diffusion_terms(mesh.Materials("|".join(variable)))] if variable else []
+        #: the parts of the matrix after the constant regions' M_c and K_c (see _assemble_matrix):
+        #: one assembled each step, and one when the velocity or Δt changes (None: no such part)
+        self._step_form = self._phase_form = None
+        if self._per_phase:
+            self._step_form = self._bilinear_form(*diffusion, self._crosswind_term())
+            self._phase_form = self._bilinear_form(self._advective_terms(crosswind=False), self._inflow_term())
+        elif self.constant_regions:
+            self._step_form = self._bilinear_form(*diffusion, self._advective_terms(crosswind=True), self._inflow_term())
+        self._constant_parts: tuple[np.ndarray, np.ndarray] | None = None  # M_c, K_c in form.mat's entries
+        self._positions: dict[int, np.ndarray] = {}  # where each part form's entries are in form.mat
+        self._phase_part: np.ndarray | None = None  # the per-phase part in form.mat's entries
+        self._phase_dt: float | None = None  # the Δt it was assembled for (None: to be refreshed)
 
     @property
     def _advects_stabilised(self) -> bool:
         return self.velocity is not None and self.stabilised
 
-    def _element_constant(self, coefficient: ng.CoefficientFunction) -> ng.GridFunction:
-        """A piecewise-constant field holding the element means of ``coefficient`` (refreshed each step)."""
+    def _element_constant(self, coefficient: ng.CoefficientFunction, per_phase: bool) -> ng.GridFunction:
+        """A piecewise-constant field holding the element means of ``coefficient``, refreshed each
+        step, or (``per_phase``) when the velocity or Δt has changed."""
         region = {} if self.advected_region is None else {"definedon": self.advected_region}
         field = ng.GridFunction(ng.L2(self.mesh, order=0, **region))
-        self._element_coefficients.append((field, coefficient))
+        (self._phase_coefficients if per_phase else self._step_coefficients).append((field, coefficient))
         return field
+
+    def velocity_changed(self) -> None:
+        """Tell the solver that the values behind ``velocity`` (or the inflow's β) have changed:
+        its per-phase parts are refreshed at the next step."""
+        self._phase_dt = None
 
     def _supg_weight(self) -> ng.CoefficientFunction:
         return supg_weight(self.velocity, self._rho_c, self._k, 1 / self._inverse_dt)
@@ -195,49 +223,88 @@ class HeatSolver:
         h = ng.specialcf.mesh_size if self._gradient_length is None else self._gradient_length.field
         return self.shock_capturing * switch * h * strength / norm
 
-    def _bilinear_form(self, diffusion_region=None) -> ng.BilinearForm:
-        """The step's matrix: mass and conductivity on ``diffusion_region`` (None: everywhere),
-        the advective and stabilisation terms, the inflow condition."""
+    def _diffusion_terms(self, region: ng.Region | None = None) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol]:
+        """Mass and conductivity, ρc/Δt u v + k ∇u·∇v, on ``region`` (None: everywhere)."""
         u, v = self.space.TnT()
-        rho_c, k = self._rho_c, self._k
+        dx = self._dx if region is None else ng.dx(bonus_intorder=self._dx_bonus, definedon=region)
+        return self._rho_c * self._inverse_dt * u * v + self._k * ng.grad(u) * ng.grad(v), dx
+
+    def _advective_terms(self, crosswind: bool) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol] | None:
+        """ρc (w·∇u) v, the SUPG term and (``crosswind``) the crosswind diffusion, on the advected
+        subdomains; None without a velocity."""
+        if self.velocity is None:
+            return None
+        u, v = self.space.TnT()
+        w = self.velocity
+        advective = self._rho_c * (w * ng.grad(u)) * v
+        residual = self._rho_c * (u * self._inverse_dt + w * ng.grad(u))
+        if self.space.globalorder > 1:
+            hesse = u.Operator("hesse")
+            residual = residual - self._k * sum(hesse[i, i] for i in range(self.mesh.dim))
+        advective += self._tau * residual * (w * ng.grad(v))
+        if crosswind and self._crosswind is not None:
+            advective += self._crosswind * ng.grad(u) * ng.grad(v)
+        return advective, self._dx_advected
+
+    def _crosswind_term(self) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol] | None:
+        """The crosswind diffusion alone. NGSolve integrates a term of gradients only at two
+        orders below one that holds u and v themselves (as the advective terms do): the bonus
+        order keeps the quadrature of the whole form, so the parts add up to it to round-off."""
+        if self._crosswind is None:
+            return None
+        u, v = self.space.TnT()
+        region = None if self.advected_region is None else self.mesh.Materials(self.advected_region)
+        return self._crosswind * ng.grad(u) * ng.grad(v), ng.dx(bonus_intorder=self._dx_bonus + 2, definedon=region)
+
+    def _inflow_term(self) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol] | None:
+        """β u v on the inflow face; None without an inflow condition."""
+        if self.inflow is None:
+            return None
+        u, v = self.space.TnT()
+        boundary, beta, _ = self.inflow
+        return beta * u * v, ng.ds(definedon=self.mesh.Boundaries(boundary))
+
+    def _bilinear_form(self, *terms) -> ng.BilinearForm:
+        """The bilinear form of the given (integrand, measure) terms (None: skipped)."""
         form = ng.BilinearForm(self.space, symmetric=self.velocity is None)
-        dx = self._dx if diffusion_region is None else ng.dx(bonus_intorder=self._dx_bonus, definedon=diffusion_region)
-        form += (rho_c * self._inverse_dt * u * v + k * ng.grad(u) * ng.grad(v)).Compile() * dx
-        if self.velocity is not None:
-            w = self.velocity
-            advective = rho_c * (w * ng.grad(u)) * v
-            residual = rho_c * (u * self._inverse_dt + w * ng.grad(u))
-            if self.space.globalorder > 1:
-                hesse = u.Operator("hesse")
-                residual = residual - k * sum(hesse[i, i] for i in range(self.mesh.dim))
-            advective += self._tau * residual * (w * ng.grad(v))
-            if self._advects_stabilised and self.shock_capturing > 0:
-                advective += self._crosswind * ng.grad(u) * ng.grad(v)
-            form += advective.Compile() * self._dx_advected
-        if self.inflow is not None:
-            boundary, beta, _ = self.inflow
-            form += beta * u * v * ng.ds(definedon=self.mesh.Boundaries(boundary))
+        for term in terms:
+            if term is not None:
+                integrand, measure = term
+                form += integrand.Compile() * measure
         return form
 
-    def _assemble_matrix(self) -> None:
-        """A = (1/Δt) M_c + K_c + A_v into ``form.mat``: M_c = ∫ρc u v and K_c = ∫k ∇u·∇v over
-        the constant regions, assembled once (on the first step, which assembles the whole
-        form and so fixes the pattern), and A_v, the rest of the form (mass and conductivity
-        elsewhere, advection, stabilisation, inflow), assembled each step: the same matrix as
-        assembling the whole form, to round-off."""
-        if self._variable_form is None or self._constant_parts is None:
+    def _assemble_matrix(self, phase_stale: bool) -> None:
+        """A = (1/Δt) M_c + K_c + A_p + A_s into ``form.mat``. M_c = ∫ρc u v and K_c = ∫k ∇u·∇v
+        over the constant regions are assembled once, on the first step, which assembles the
+        whole form (and so fixes the pattern). A_p, the advective and SUPG terms and the inflow
+        condition where they depend only on the velocity and Δt, is assembled when one of them
+        has changed (``phase_stale``); A_s, the rest (mass and conductivity elsewhere, the
+        crosswind diffusion), each step. The sum is the matrix of the whole form to round-off."""
+        if self._step_form is None or self._constant_parts is None:
             self.form.Assemble()
-            if self._variable_form is not None:
+            if self._step_form is not None:
                 self._constant_parts = self._constant_matrices()
             return
-        mass, conductivity, positions = self._constant_parts
-        self._variable_form.Assemble()
+        mass, conductivity = self._constant_parts
         values = self.form.mat.AsVector().FV().NumPy()
         values[:] = conductivity + self._inverse_dt.Get() * mass
-        values[positions] += self._variable_form.mat.AsVector().FV().NumPy()
+        if self._phase_form is not None:
+            if self._phase_part is None or phase_stale:
+                self._phase_part = self._in_whole_pattern(self._phase_form)
+            values += self._phase_part
+        values += self._in_whole_pattern(self._step_form)
 
-    def _constant_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """M_c and K_c as values of ``form.mat``'s stored entries, and where A_v's entries go.
+    def _in_whole_pattern(self, form: ng.BilinearForm) -> np.ndarray:
+        """``form`` assembled, as values of ``form.mat``'s stored entries (zero where it has none)."""
+        form.Assemble()
+        if id(form) not in self._positions:
+            self._positions[id(form)] = entry_positions(self.form.mat, *form.mat.COO()[:2])
+        values = np.zeros(len(self.form.mat.AsVector()))
+        values[self._positions[id(form)]] = form.mat.AsVector().FV().NumPy()
+        return values
+
+    def _constant_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """M_c and K_c as values of ``form.mat``'s stored entries.
 
         Both come from the whole form's own integrand with s in place of 1/Δt, assembled at s = 0
         (K_c) and s = 1 (M_c + K_c): assembled apart, the conduction term would get a lower
@@ -250,13 +317,10 @@ class HeatSolver:
         parts = []
         for value in (0.0, 1.0):
             scale.Set(value)
-            form.Assemble()
-            values = np.zeros(len(self.form.mat.AsVector()))
-            values[entry_positions(self.form.mat, *form.mat.COO()[:2])] = form.mat.AsVector().FV().NumPy()
-            parts.append(values)
+            parts.append(self._in_whole_pattern(form))
+        del self._positions[id(form)]
         conductivity, mass = parts[0], parts[1] - parts[0]
-        self._variable_form.Assemble()  # for its pattern
-        return mass, conductivity, entry_positions(self.form.mat, *self._variable_form.mat.COO()[:2])
+        return mass, conductivity
 
     def inflow_heat(self, temperature: ng.CoefficientFunction | float) -> float:
         """Heat the inflow condition adds at ``temperature`` (a field or a value) [W]:
@@ -291,9 +355,11 @@ class HeatSolver:
         self._inverse_dt.Set(1 / dt)
         if self._gradient_length is not None:
             self._gradient_length.update(self.lagged)
-        for field, coefficient in self._element_coefficients:
+        phase_stale = self._phase_dt != dt
+        for field, coefficient in (self._phase_coefficients if phase_stale else []) + self._step_coefficients:
             field.Set(coefficient)
-        self._assemble_matrix()
+        self._assemble_matrix(phase_stale)
+        self._phase_dt = dt
         v = self.space.TestFunction()
         heat = self._rho_c * self._inverse_dt * self.lagged + source
         linear = ng.LinearForm(self.space)

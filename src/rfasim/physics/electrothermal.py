@@ -292,6 +292,7 @@ class ElectroThermal:
             step = steps[index]
             if self.advecting is not None and step.irrigation_ml_min != phase:
                 self.advecting.assign(self.flow[step.irrigation_ml_min])
+                self.heat.velocity_changed()
                 phase = step.irrigation_ml_min
             segment = segments[step.segment] if step.rf else None
             power = step.power
