@@ -66,6 +66,8 @@ class PotentialSolver:
         self.external_resistance = external_resistance
         self._driven_name = driven
         self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True)
+        self._held = ~free_mask(self.space.FreeDofs())
+        self._last_unit: ng.BaseVector | None = None  # the last V = 1 solution's free dofs (solve_at_power)
         # exact for the polynomial part of σ|∇Φ|² on curved elements up to the usual mapping error
         self._quadrature_order = 2 * order + 2
         # a boundary current is the reaction tested with a function that is 1 on that boundary: the
@@ -92,8 +94,11 @@ class PotentialSolver:
         dirichlet: ng.CoefficientFunction,
         source: ng.CoefficientFunction | None = None,
         robin_data: ng.CoefficientFunction | None = None,
+        initial: ng.BaseVector | None = None,
     ) -> tuple[ng.GridFunction, ng.BaseMatrix]:
-        """Solve ∫σ∇Φ·∇v + ∫Γout Φv/R = ∫f v − ∫Γout g v with Φ = ``dirichlet`` on the Dirichlet boundaries."""
+        """Solve ∫σ∇Φ·∇v + ∫Γout Φv/R = ∫f v − ∫Γout g v with Φ = ``dirichlet`` on the Dirichlet
+        boundaries; ``initial``: a guess of Φ on the free dofs (zero on the others) for the
+        Krylov solver."""
         form = self._forms(sigma)
         solution = ng.GridFunction(self.space)
         solution.Set(dirichlet, ng.BND)
@@ -108,13 +113,16 @@ class PotentialSolver:
                 linear += -robin_data * v * ng.ds(definedon=self.robin)
             rhs.data = linear.Assemble().vec
         rhs.data -= form.mat * solution.vec
-        solution.vec.data += self.linear.solve(form.mat, rhs)
+        solution.vec.data += self.linear.solve(form.mat, rhs, initial=initial)
         return solution, form.mat
 
     def solve_at_power(self, sigma: ng.CoefficientFunction, power: float) -> PotentialState:
         """Φ with V chosen so that the discrete energy Φᵀ A Φ (= ∫σ|∇Φ|² + ∫Γout Φ²/R) equals ``power``."""
         dirichlet = self.mesh.BoundaryCF({self._driven_name: 1.0}, default=0.0)
-        unit, matrix = self.solve(sigma, dirichlet)
+        unit, matrix = self.solve(sigma, dirichlet, initial=self._last_unit)  # σ changes little between steps
+        self._last_unit = unit.vec.CreateVector()
+        self._last_unit.data = unit.vec
+        self._last_unit.FV().NumPy()[self._held] = 0.0
         flux = unit.vec.CreateVector()
         flux.data = matrix * unit.vec
         energy = ng.InnerProduct(unit.vec, flux)

@@ -92,8 +92,12 @@ class ReusedFactorization:
 
     def __init__(self, freedofs, symmetric: bool, tolerance: float = 1e-11, max_iterations: int = 25,
                  factorise: Callable[[ng.BaseMatrix, object], ng.BaseMatrix] | None = None, rent_or_buy: bool = False,
-                 clock: Callable[[], float] = time.perf_counter):
+                 clock: Callable[[], float] = time.perf_counter, guess_norm: str = "preconditioned"):
+        if guess_norm not in ("preconditioned", "euclidean"):
+            raise ValueError(f"unknown guess_norm {guess_norm!r}")
         self.freedofs = freedofs
+        #: how solve() scales the tolerance to a guess's residual (see there)
+        self.guess_norm = guess_norm
         self.symmetric = symmetric
         self.tolerance = tolerance
         self.max_iterations = max_iterations
@@ -117,12 +121,25 @@ class ReusedFactorization:
         self._krylov_s = 0.0
         self.factorizations += 1
 
+    def _krylov_norm(self, vector: ng.BaseVector) -> float:
+        """The norm in which the Krylov solver measures a residual r: (rᵀP r)^½ (CG), |P r| (GMRes)."""
+        preconditioned = vector.CreateVector()
+        preconditioned.data = self._factor * vector
+        if self.symmetric:
+            return float(np.sqrt(abs(ng.InnerProduct(vector, preconditioned))))
+        return float(ng.Norm(preconditioned))
+
     def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector, initial: ng.BaseVector | None = None) -> ng.BaseVector:
         """x on the free dofs (zero elsewhere) with A x = b there.
 
-        ``initial``: a guess x₀ (e.g. the previous step's increment); the Krylov solver then
-        corrects it until the residual is ``tolerance`` · |b| rather than · |b − A x₀|, so a good
-        guess saves iterations instead of buying accuracy."""
+        ``initial``: a guess x₀ (e.g. the previous step's solution); the Krylov solver then
+        corrects it until the residual is ``tolerance`` times that of x = 0, |b|, rather than
+        times |b − A x₀|, so a good guess saves iterations instead of buying accuracy. Both are
+        measured in the Krylov solver's own preconditioned norm (GMRes: |P r|, CG: (rᵀP r)^½), as
+        without a guess (``guess_norm = "preconditioned"``): a guess's residual is localised
+        where b is smooth, and P weighs the two differently; in the Euclidean norm
+        (``"euclidean"``, what the flow's tolerances were chosen with) the same tolerance left
+        the heat steps less accurate than without a guess."""
         affordable = not self.rent_or_buy or self._krylov_s < self._factor_s
         if self._factor is not None and self.max_iterations > 0 and affordable:
             start = self.clock()
@@ -133,7 +150,8 @@ class ReusedFactorization:
                 if self._fixed is None:
                     self._fixed = ~free_mask(self.freedofs)
                 residual.FV().NumPy()[self._fixed] = 0.0  # the residual of the free equations only
-                target = self.tolerance * ng.Norm(rhs) / max(ng.Norm(residual), 1e-300)
+                norm = self._krylov_norm if self.guess_norm == "preconditioned" else ng.Norm
+                target = self.tolerance * norm(rhs) / max(norm(residual), 1e-300)
             if target >= 1.0:
                 self._krylov_s += self.clock() - start
                 return initial

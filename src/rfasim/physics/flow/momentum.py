@@ -86,7 +86,8 @@ class StabilisedNavierStokes:
             return None
         return ReusedFactorization(self.freedofs, symmetric=False, max_iterations=max_iterations,
                                    tolerance=s.krylov_tolerance if tolerance is None else tolerance,
-                                   factorise=lambda matrix, free: sparse_factorisation(matrix, free, s.factorization))
+                                   factorise=lambda matrix, free: sparse_factorisation(matrix, free, s.factorization),
+                                   guess_norm="euclidean")  # what the flow's tolerances were chosen with (docs/flow.md)
 
     def _step(self, inv_dt: float, linear: ReusedFactorization | None) -> ng.BaseVector:
         """The next Oseen / implicit-Euler iterate from :attr:`state` (wind and previous step);
@@ -239,7 +240,8 @@ def transient_linear_solver(freedofs, settings: FlowSolverSettings) -> ReusedFac
     method = settings.factorization
     return ReusedFactorization(freedofs, symmetric=False, tolerance=settings.transient_krylov_tolerance,
                                max_iterations=settings.transient_krylov_max_iterations, rent_or_buy=settings.transient_rent_or_buy,
-                               factorise=lambda matrix, free: sparse_factorisation(matrix, free, method))
+                               factorise=lambda matrix, free: sparse_factorisation(matrix, free, method),
+                               guess_norm="euclidean")
 
 
 def _counts(linear, systems: int, before: dict[str, int] | None = None) -> dict[str, int]:
