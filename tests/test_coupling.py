@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -116,3 +117,27 @@ def test_the_saline_channel_starts_at_the_saline_temperature_only_with_flow():
 )
 def test_irrigation_phases_follow_the_protocol(protocol, expected):
     assert irrigation_phases(scenario(protocol=protocol)) == expected
+
+
+def test_the_heat_matrix_follows_the_velocity_when_the_irrigation_phase_changes():
+    """The heat solver assembles its advective, SUPG and inflow terms only when the velocity or Δt
+    changes (HeatSolver.velocity_changed): after RF at 17 mL/min and a standby at 2 mL/min with
+    the same Δt, the last step's matrix is the whole form assembled at that step's state. (The
+    standby field is the jets' field scaled, as a stand-in for a second flow solve.)"""
+    protocol = SHORT_PROTOCOL | {"time_step_relaxation_s": SHORT_PROTOCOL["time_step_rf_s"]}
+    sc = scenario(protocol=protocol)
+    assert irrigation_phases(sc) == [17.0, 2.0]
+    mesh = meshed_at().mesh
+    with ng.TaskManager():
+        jets = coarse_flow(17.0)
+        velocity, inlet_speed = ng.GridFunction(jets.velocity.space), ng.GridFunction(jets.inlet_speed.space)
+        velocity.vec.data = 0.5 * jets.velocity.vec
+        inlet_speed.vec.data = (2.0 / 17.0) * jets.inlet_speed.vec
+        standby = dataclasses.replace(jets, velocity=velocity, inlet_speed=inlet_speed, irrigation_ml_min=2.0)
+        solver = ElectroThermal(mesh, sc, {17.0: jets, 2.0: standby})
+        assert solver.heat._per_phase
+        solver.run()
+        stepped = solver.heat.form.mat.AsVector().FV().NumPy().copy()
+        solver.heat.form.Assemble()
+        whole = solver.heat.form.mat.AsVector().FV().NumPy()
+    assert abs(stepped - whole).max() < 1e-10 * abs(whole).max()
