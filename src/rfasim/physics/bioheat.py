@@ -42,7 +42,7 @@ import ngsolve as ng
 import numpy as np
 
 from rfasim.geometry.meshing import vertex_positions
-from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus, entry_positions, free_mask
+from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus, entry_positions
 
 PropertyLaw = Callable[[ng.CoefficientFunction], ng.CoefficientFunction]
 
@@ -145,7 +145,6 @@ class HeatSolver:
         # preconditions GMRes poorly (~25 iterations at medium): refactorizing every step was
         # 2.5x faster there, rent-or-buy within 10 % of that and safe where factors are dear.
         self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=velocity is None, rent_or_buy=velocity is not None)
-        self._held = ~free_mask(self.space.FreeDofs())  # the Dirichlet dofs
         self.lagged = ng.GridFunction(self.space, "lagged temperature")
         self._inverse_dt = ng.Parameter(1.0)
         bonus = self._dx_bonus = curved_quadrature_bonus(mesh)
@@ -378,10 +377,7 @@ class HeatSolver:
         rhs = linear.vec.CreateVector()
         rhs.data = linear.vec - self.form.mat * following.vec
         # Tⁿ as the Krylov solver's first guess: it need only correct the step's change
-        guess = previous.vec.CreateVector()
-        guess.data = previous.vec
-        guess.FV().NumPy()[self._held] = 0.0
-        following.vec.data += self.linear.solve(self.form.mat, rhs, initial=guess)
+        following.vec.data += self.linear.solve(self.form.mat, rhs, initial=previous.vec)
         if not np.all(np.isfinite(following.vec.FV().NumPy())):
             raise FloatingPointError("bioheat step produced non-finite temperatures")
         if self._residual_form:  # the next step's residual is that of this step's equation

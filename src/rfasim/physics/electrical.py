@@ -66,8 +66,7 @@ class PotentialSolver:
         self.external_resistance = external_resistance
         self._driven_name = driven
         self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True)
-        self._held = ~free_mask(self.space.FreeDofs())
-        self._last_unit: ng.BaseVector | None = None  # the last V = 1 solution's free dofs (solve_at_power)
+        self._last_unit: ng.BaseVector | None = None  # the last V = 1 solution (solve_at_power)
         # exact for the polynomial part of σ|∇Φ|² on curved elements up to the usual mapping error
         self._quadrature_order = 2 * order + 2
         # a boundary current is the reaction tested with a function that is 1 on that boundary: the
@@ -97,8 +96,7 @@ class PotentialSolver:
         initial: ng.BaseVector | None = None,
     ) -> tuple[ng.GridFunction, ng.BaseMatrix]:
         """Solve ∫σ∇Φ·∇v + ∫Γout Φv/R = ∫f v − ∫Γout g v with Φ = ``dirichlet`` on the Dirichlet
-        boundaries; ``initial``: a guess of Φ on the free dofs (zero on the others) for the
-        Krylov solver."""
+        boundaries; ``initial``: a guess of Φ (its free dofs) for the Krylov solver."""
         form = self._forms(sigma)
         solution = ng.GridFunction(self.space)
         solution.Set(dirichlet, ng.BND)
@@ -122,7 +120,6 @@ class PotentialSolver:
         unit, matrix = self.solve(sigma, dirichlet, initial=self._last_unit)  # σ changes little between steps
         self._last_unit = unit.vec.CreateVector()
         self._last_unit.data = unit.vec
-        self._last_unit.FV().NumPy()[self._held] = 0.0
         flux = unit.vec.CreateVector()
         flux.data = matrix * unit.vec
         energy = ng.InnerProduct(unit.vec, flux)

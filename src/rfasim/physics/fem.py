@@ -132,7 +132,8 @@ class ReusedFactorization:
     def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector, initial: ng.BaseVector | None = None) -> ng.BaseVector:
         """x on the free dofs (zero elsewhere) with A x = b there.
 
-        ``initial``: a guess x₀ (e.g. the previous step's solution); the Krylov solver then
+        ``initial``: a guess x₀ (e.g. the previous step's solution; only its free dofs are
+        used, and it is not modified); the Krylov solver then
         corrects it until the residual is ``tolerance`` times that of x = 0, |b|, rather than
         times |b − A x₀|, so a good guess saves iterations instead of buying accuracy. Both are
         measured in the Krylov solver's own preconditioned norm (GMRes: |P r|, CG: (rᵀP r)^½), as
@@ -145,10 +146,14 @@ class ReusedFactorization:
             start = self.clock()
             target, residual = self.tolerance, rhs
             if initial is not None:
-                residual = rhs.CreateVector()
-                residual.data = rhs - matrix * initial
                 if self._fixed is None:
                     self._fixed = ~free_mask(self.freedofs)
+                guess = initial.CreateVector()
+                guess.data = initial
+                guess.FV().NumPy()[self._fixed] = 0.0  # x is zero off the free dofs
+                initial = guess
+                residual = rhs.CreateVector()
+                residual.data = rhs - matrix * initial
                 residual.FV().NumPy()[self._fixed] = 0.0  # the residual of the free equations only
                 norm = self._krylov_norm if self.guess_norm == "preconditioned" else ng.Norm
                 target = self.tolerance * norm(rhs) / max(norm(residual), 1e-300)
