@@ -158,15 +158,19 @@ def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_as
     assert len(split_solver._phase_coefficients) == (1 if advected == "blood" else 0)  # τ
     source = 5e6 * ng.IfPos(0.5 - ng.z, 1.0, 0.2) * (1 + ng.x)
     temperatures = [solver.new_field(37.0) for solver in solvers]
-    for dt, factor in ((0.5, 1.0), (0.5, 1.0), (2.0, 1.0), (1.0, 1.0), (1.0, 3.0), (1.0, 3.0)):
+    heated = ((0.5, 1.0), (0.5, 1.0), (2.0, 1.0), (1.0, 1.0), (1.0, 3.0), (1.0, 3.0))
+    cooling = ((1.0, 3.0), (4.0, 3.0), (4.0, 1.0))  # no source: the right-hand side from R Tⁿ and the tissue's mass
+    for (dt, factor), q in [(step, source) for step in heated] + [(step, 0.0) for step in cooling]:
         if factor != speed.Get():
             speed.Set(factor)
             for solver in solvers:
                 solver.velocity_changed()
-        temperatures = [solver.step(T, dt, source, ng.CF(37.0)) for solver, T in zip(solvers, temperatures)]
+        temperatures = [solver.step(T, dt, q, ng.CF(37.0)) for solver, T in zip(solvers, temperatures)]
         whole, split = (solver.form.mat.AsVector().FV().NumPy() for solver in solvers)
         # round-off, amplified by the crosswind diffusion's direction of ∇Tⁿ where ∇Tⁿ ≈ 0
         # (a part at the wrong quadrature order is off by ~1e-5: session 18's bug)
+        assert abs(split - whole).max() < 1e-10 * abs(whole).max()
+        whole, split = (solver._rhs.FV().NumPy() for solver in solvers)
         assert abs(split - whole).max() < 1e-10 * abs(whole).max()
         values = [T.vec.FV().NumPy() for T in temperatures]
         assert abs(values[1] - values[0]).max() < 1e-9 * abs(values[0] - 37.0).max()

@@ -175,16 +175,21 @@ class HeatSolver:
         diffusion = [self._diffusion_terms(mesh.Materials("|".join(variable)))] if variable else []
         #: the parts of the matrix after the constant regions' M_c and K_c (see _assemble_matrix):
         #: one assembled each step, and one when the velocity or Δt changes (None: no such part)
-        self._step_form = self._phase_form = None
+        self._step_form = self._phase_form = self._supg_mass_form = None
         if self._per_phase:
             self._step_form = self._bilinear_form(*diffusion, self._crosswind_term())
             self._phase_form = self._bilinear_form(self._advective_terms(crosswind=False), self._inflow_term())
+            self._supg_mass_form = self._bilinear_form(self._supg_mass_term()) if self._advects_stabilised else None
         elif self.constant_regions:
             self._step_form = self._bilinear_form(*diffusion, self._advective_terms(crosswind=True), self._inflow_term())
         self._constant_parts: tuple[np.ndarray, np.ndarray] | None = None  # M_c, K_c in form.mat's entries
         self._positions: dict[int, np.ndarray] = {}  # where each part form's entries are in form.mat
         self._phase_part: np.ndarray | None = None  # the per-phase part in form.mat's entries
         self._phase_dt: float | None = None  # the Δt it was assembled for (None: to be refreshed)
+        #: where the constant regions' mass is assembled once: the matrix R with R Tⁿ = the
+        #: right-hand side's Tⁿ terms there (see _right_hand_side), refreshed with the phase
+        self._lagged_operator: ng.BaseMatrix | None = None
+        self._variable_region = mesh.Materials("|".join(variable)) if variable else None
 
     @property
     def _advects_stabilised(self) -> bool:
@@ -256,6 +261,13 @@ class HeatSolver:
         region = None if self.advected_region is None else self.mesh.Materials(self.advected_region)
         return self._crosswind * ng.grad(u) * ng.grad(v), ng.dx(bonus_intorder=self._dx_bonus + 2, definedon=region)
 
+    def _supg_mass_term(self) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol]:
+        """τ ρc u (w·∇v) on the advected subdomains: the SUPG term's time derivative part, whose
+        Tⁿ half is on the right-hand side (at the quadrature order the right-hand side had as a
+        linear form, so that the two are equal to round-off)."""
+        u, v = self.space.TnT()
+        return self._tau * self._rho_c * u * (self.velocity * ng.grad(v)), self._dx_advected
+
     def _inflow_term(self) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol] | None:
         """β u v on the inflow face; None without an inflow condition."""
         if self.inflow is None:
@@ -322,6 +334,44 @@ class HeatSolver:
         conductivity, mass = parts[0], parts[1] - parts[0]
         return mass, conductivity
 
+    def _right_hand_side(self, source: ng.CoefficientFunction | float, phase_stale: bool) -> ng.BaseVector:
+        """f_i = ∫ (ρc(Tⁿ) Tⁿ/Δt + q) v_i dx + ∫_adv τ (ρc Tⁿ/Δt + q)(w·∇v_i) dx + ∫_in β T_in v_i ds.
+
+        Where M_c is assembled once (constant regions), its Tⁿ part there is (1/Δt) M_c Tⁿ, and
+        with per-phase parts the SUPG one (1/Δt) S Tⁿ, S = ∫_adv τ ρc u (w·∇v): R = (M_c + S)/Δt
+        is refreshed with the phase, and each step assembles only the rest as a linear form (the
+        variable regions' mass, the source where there is one, the inflow)."""
+        v = self.space.TestFunction()
+        heated = not (isinstance(source, (int, float)) and source == 0)
+        lagged = self._rho_c * self._inverse_dt * self.lagged
+        linear = ng.LinearForm(self.space)
+        split = self._constant_parts is not None
+        if not split:
+            linear += ((lagged + source) * v).Compile() * self._dx
+        else:
+            if self._variable_region is not None:
+                linear += (lagged * v).Compile() * ng.dx(bonus_intorder=self._dx_bonus, definedon=self._variable_region)
+            if heated:
+                linear += (source * v).Compile() * self._dx
+        supg_heat = lagged + source if self._supg_mass_form is None else source if heated else None
+        if self._advects_stabilised and supg_heat is not None:
+            linear += (self._tau * supg_heat * (self.velocity * ng.grad(v))).Compile() * self._dx_advected
+        if self.inflow is not None:
+            boundary, beta, inflow_temperature = self.inflow
+            linear += beta * inflow_temperature * v * ng.ds(definedon=self.mesh.Boundaries(boundary))
+        linear.Assemble()
+        if not split:
+            return linear.vec
+        if self._lagged_operator is None or phase_stale:
+            values = self._constant_parts[0].copy()
+            if self._supg_mass_form is not None:
+                values += self._in_whole_pattern(self._supg_mass_form)
+            self._lagged_operator = self.form.mat.CreateMatrix()
+            self._lagged_operator.AsVector().FV().NumPy()[:] = values * self._inverse_dt.Get()
+        rhs = linear.vec.CreateVector()
+        rhs.data = linear.vec + self._lagged_operator * self.lagged.vec
+        return rhs
+
     def inflow_heat(self, temperature: ng.CoefficientFunction | float) -> float:
         """Heat the inflow condition adds at ``temperature`` (a field or a value) [W]:
         ∫_{Γ_in} β (T_in − T) ds; 0 without an inflow condition."""
@@ -335,7 +385,7 @@ class HeatSolver:
         """A T − f of the last step's system at every dof [W]: ≈ 0 at the free dofs, minus the
         heat conducted out through the held ones (the consistent boundary flux)."""
         residual = temperature.vec.CreateVector()
-        residual.data = self.form.mat * temperature.vec - self._rhs.vec
+        residual.data = self.form.mat * temperature.vec - self._rhs
         return residual.FV().NumPy().copy()
 
     def new_field(self, value: float) -> ng.GridFunction:
@@ -359,23 +409,13 @@ class HeatSolver:
         for field, coefficient in (self._phase_coefficients if phase_stale else []) + self._step_coefficients:
             field.Set(coefficient)
         self._assemble_matrix(phase_stale)
+        self._rhs = self._right_hand_side(source, phase_stale)  # kept for reaction()
         self._phase_dt = dt
-        v = self.space.TestFunction()
-        heat = self._rho_c * self._inverse_dt * self.lagged + source
-        linear = ng.LinearForm(self.space)
-        linear += (heat * v).Compile() * self._dx
-        if self._advects_stabilised:
-            linear += (self._tau * heat * (self.velocity * ng.grad(v))).Compile() * self._dx_advected
-        if self.inflow is not None:
-            boundary, beta, inflow_temperature = self.inflow
-            linear += beta * inflow_temperature * v * ng.ds(definedon=self.mesh.Boundaries(boundary))
-        linear.Assemble()
-        self._rhs = linear  # the step's right-hand side, for reaction()
 
         following = ng.GridFunction(self.space, "temperature")
         following.Set(boundary_values, ng.BND)
-        rhs = linear.vec.CreateVector()
-        rhs.data = linear.vec - self.form.mat * following.vec
+        rhs = self._rhs.CreateVector()
+        rhs.data = self._rhs - self.form.mat * following.vec
         # Tⁿ as the Krylov solver's first guess: it need only correct the step's change
         following.vec.data += self.linear.solve(self.form.mat, rhs, initial=previous.vec)
         if not np.all(np.isfinite(following.vec.FV().NumPy())):
