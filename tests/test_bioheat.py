@@ -157,6 +157,7 @@ def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_as
     assert coefficients == ([0, 0] if advected is None else [2, 2])
     assert len(split_solver._phase_coefficients) == (1 if advected == "blood" else 0)  # τ
     source = 5e6 * ng.IfPos(0.5 - ng.z, 1.0, 0.2) * (1 + ng.x)
+    heating = ng.Integrate(source, mesh)
     temperatures = [solver.new_field(37.0) for solver in solvers]
     heated = ((0.5, 1.0), (0.5, 1.0), (2.0, 1.0), (1.0, 1.0), (1.0, 3.0), (1.0, 3.0))
     cooling = ((1.0, 3.0), (4.0, 3.0), (4.0, 1.0))  # no source: the right-hand side from R Tⁿ and the tissue's mass
@@ -165,7 +166,11 @@ def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_as
             speed.Set(factor)
             for solver in solvers:
                 solver.velocity_changed()
+        previous = temperatures[0]
         temperatures = [solver.step(T, dt, q, ng.CF(37.0)) for solver, T in zip(solvers, temperatures)]
+        # the stored heat over the constant half from M_c is the ledger's integral (order 2p + 2)
+        stored = [solver.stored_heat(previous, temperatures[0], dt, order=4) for solver in solvers]
+        assert abs(stored[1] - stored[0]) < 1e-11 * heating  # (0 in the cooling steps of the still case)
         whole, split = (solver.form.mat.AsVector().FV().NumPy() for solver in solvers)
         # round-off, amplified by the crosswind diffusion's direction of ∇Tⁿ where ∇Tⁿ ≈ 0
         # (a part at the wrong quadrature order is off by ~1e-5: session 18's bug)

@@ -190,6 +190,7 @@ class HeatSolver:
         #: right-hand side's Tⁿ terms there (see _right_hand_side), refreshed with the phase
         self._lagged_operator: ng.BaseMatrix | None = None
         self._variable_region = mesh.Materials("|".join(variable)) if variable else None
+        self._constant_mass_weights: np.ndarray | None = None  # M_cᵀ1 (see stored_heat)
 
     @property
     def _advects_stabilised(self) -> bool:
@@ -200,7 +201,7 @@ class HeatSolver:
         step, or (``per_phase``) when the velocity or Δt has changed."""
         region = {} if self.advected_region is None else {"definedon": self.advected_region}
         field = ng.GridFunction(ng.L2(self.mesh, order=0, **region))
-        (self._phase_coefficients if per_phase else self._step_coefficients).append((field, coefficient))
+        (self._phase_coefficients if per_phase else self._step_coefficients).append((field, coefficient.Compile()))
         return field
 
     def velocity_changed(self) -> None:
@@ -371,6 +372,24 @@ class HeatSolver:
         rhs = linear.vec.CreateVector()
         rhs.data = linear.vec + self._lagged_operator * self.lagged.vec
         return rhs
+
+    def stored_heat(self, previous: ng.GridFunction, following: ng.GridFunction, dt: float, order: int) -> float:
+        """∫ ρc(Tⁿ) (Tⁿ⁺¹ − Tⁿ)/Δt dx [W] (``previous`` = Tⁿ, ``following`` = Tⁿ⁺¹), at quadrature
+        ``order``. Over the constant regions, once M_c is assembled, it is 1ᵀM_c (Tⁿ⁺¹ − Tⁿ)/Δt:
+        ρc(Tⁿ⁺¹ − Tⁿ) det J is a polynomial of degree p + 3(g − 1) on an element of geometry order g,
+        which both M_c's rule and ``order`` ≥ 2p + 2(g − 1) integrate exactly for p, g ≤ 2."""
+        change = (following - previous) / dt
+        if self._constant_parts is None:
+            return float(ng.Integrate(self.heat_capacity(previous) * change, self.mesh, order=order))
+        if self._constant_mass_weights is None:  # m_c = M_cᵀ1, M_c's column sums
+            _, columns, _ = self.form.mat.CSR()
+            self._constant_mass_weights = np.bincount(np.asarray(columns), weights=self._constant_parts[0],
+                                                      minlength=self.space.ndof)
+        stored = float(self._constant_mass_weights @ (following.vec.FV().NumPy() - previous.vec.FV().NumPy())) / dt
+        if self._variable_region is not None:
+            stored += float(ng.Integrate(self.heat_capacity(previous) * change, self.mesh, order=order,
+                                         definedon=self._variable_region))
+        return stored
 
     def inflow_heat(self, temperature: ng.CoefficientFunction | float) -> float:
         """Heat the inflow condition adds at ``temperature`` (a field or a value) [W]:

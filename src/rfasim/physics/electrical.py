@@ -67,6 +67,8 @@ class PotentialSolver:
         self._driven_name = driven
         self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True)
         self._last_unit: ng.BaseVector | None = None  # the last V = 1 solution (solve_at_power)
+        self._form: ng.BilinearForm | None = None  # the form of the last σ (see _forms)
+        self._form_sigma: ng.CoefficientFunction | None = None
         # exact for the polynomial part of σ|∇Φ|² on curved elements up to the usual mapping error
         self._quadrature_order = 2 * order + 2
         # a boundary current is the reaction tested with a function that is 1 on that boundary: the
@@ -80,12 +82,17 @@ class PotentialSolver:
         return dofs[dofs < self.mesh.nv]
 
     def _forms(self, sigma: ng.CoefficientFunction) -> ng.BilinearForm:
-        u, v = self.space.TnT()
-        form = ng.BilinearForm(self.space, symmetric=True)
-        bonus = curved_quadrature_bonus(self.mesh)
-        form += sigma * ng.grad(u) * ng.grad(v) * ng.dx(bonus_intorder=bonus)
-        form += 1 / self.external_resistance * u * v * ng.ds(definedon=self.robin, bonus_intorder=bonus)
-        return form.Assemble()
+        """∫σ∇u·∇v + ∫Γout u v/R, assembled with σ's current values. The form (its compiled
+        integrand and sparsity pattern) is built once per σ object: a caller whose σ reads a field
+        that changes between solves passes the same coefficient each time."""
+        if self._form is None or self._form_sigma is not sigma:
+            u, v = self.space.TnT()
+            form = ng.BilinearForm(self.space, symmetric=True)
+            bonus = curved_quadrature_bonus(self.mesh)
+            form += (sigma * ng.grad(u) * ng.grad(v)).Compile() * ng.dx(bonus_intorder=bonus)
+            form += 1 / self.external_resistance * u * v * ng.ds(definedon=self.robin, bonus_intorder=bonus)
+            self._form, self._form_sigma = form, sigma
+        return self._form.Assemble()
 
     def solve(
         self,

@@ -222,6 +222,10 @@ class ElectroThermal:
             )
 
         self.conductivity = piecewise("electrical_conductivity")
+        #: σ(Tⁿ) of the step: one coefficient reading the lagged field, so that the potential
+        #: solver keeps its form between steps (PotentialSolver._forms)
+        self._lagged = ng.GridFunction(ng.H1(mesh, order=order), "lagged temperature")
+        self._sigma = self.conductivity(self._lagged)
         self.potential = scenario_potential(mesh, scenario)
         thermal = scenario.thermal
         # the saline brings its temperature in with it, weakly, where and while it flows in
@@ -300,7 +304,8 @@ class ElectroThermal:
                 power, loop.control_integral_w = controlled_power(segment, thermistor, step.dt, loop.control_integral_w)
             potential_field = solution = None
             if power > 0:
-                sigma = self.conductivity(temperature)
+                self._lagged.vec.data = temperature.vec
+                sigma = self._sigma
                 solution = self.potential.solve_at_power(sigma, power)
                 potential_field = solution.potential
                 source = joule_heating(sigma, potential_field)

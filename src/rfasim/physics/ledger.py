@@ -79,10 +79,9 @@ class EnergyLedger:
             for region, parts in self.regions.items():
                 row[f"power_{region}_w"] = float(sum(per_material.get(part, 0.0) for part in parts))
             row["power_external_w"] = potential.power_external
-        rho_c = heat.heat_capacity(previous)
         heat_terms = {
             "heat_source_w": sum(row[f"power_{region}_w"] for region in self.regions),
-            "heat_stored_w": ng.Integrate(rho_c * (following - previous) / dt, mesh, order=order),
+            "heat_stored_w": heat.stored_heat(previous, following, dt, order),
             "heat_saline_w": -heat.inflow_heat(self.body_temperature),
         }
         reaction = heat.reaction(following)
