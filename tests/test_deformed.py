@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from rfasim.geometry import deformed, names
+from rfasim.geometry.meshing import vertex_positions
 from rfasim.geometry.tissue import region_vertices
 from rfasim.lesion import measure_lesion
 from rfasim.physics.contact import capsule_signed_distance, solve_contact
@@ -97,8 +98,7 @@ def test_the_mesh_interface_has_the_contact_area_and_no_element_degenerates(case
 def test_the_moved_tissue_surface_is_the_contact_stage_surface(case):
     sc, contact, domain = case
     mesh = domain.meshed.mesh
-    points = np.asarray(mesh.ngmesh.Coordinates()).copy()
-    points[:, 2] += domain.motion.vec.FV().NumPy()[: mesh.nv]
+    points = vertex_positions(mesh)
     def vertices(boundary):
         return {v.nr for el in mesh.Elements(ng.BND) if el.mat == boundary for v in el.vertices}
 
@@ -130,8 +130,7 @@ def test_reference_positions_invert_the_displacement(case):
     tissue = region_vertices(mesh, names.TISSUE)
     assert domain.inverse_residual < deformed.INVERSE_TOLERANCE
     reference = domain.reference_points[tissue]
-    lab = np.asarray(mesh.ngmesh.Coordinates())[tissue].copy()
-    lab[:, 2] += domain.motion.vec.FV().NumPy()[tissue]
+    lab = vertex_positions(mesh)[tissue]
     offset = deformed.contact_frame_offset(contact)
     assert np.abs(deformed.displaced(contact, reference + offset) - offset - lab).max() < 1e-8
     assert reference[:, 2].max() < 0.03 * contact.indentation  # below the reference top z = 0 (to the rim, above)
@@ -140,19 +139,53 @@ def test_reference_positions_invert_the_displacement(case):
     assert ng.Integrate(1, mesh, definedon=mesh.Materials(names.TISSUE)) == pytest.approx(slab, rel=1e-3)
 
 
-def test_base_points_are_carried_by_the_motion_to_the_lab_points(case):
-    """ξ = base_points(p) satisfies ξ + (0, 0, d(ξ)) = p to its tolerance, near the contact
-    (where d varies most) and far from it, on a vertical line through the tissue, blood and patch."""
+def test_points_are_located_in_the_moved_mesh_at_their_lab_coordinates(case):
+    """The vertices themselves moved: a point located at lab coordinates, on a vertical line through
+    the tissue, blood and patch near the contact (where the motion varies most) and far from it,
+    is found where it is (its z evaluated there is its own), and the motion was not trivial."""
     _, _, domain = case
     mesh = domain.meshed.mesh
     tip = np.asarray(domain.meshed.tip_centre)
     z = np.linspace(-3e-3, tip[2], 40)
     lab = np.vstack([np.column_stack([np.full_like(z, x), np.zeros_like(z), z]) for x in (tip[0], tip[0] + 1.5e-3, 15e-3)])
-    base = domain.base_points(lab)
-    moved = base[:, 2] + np.asarray(domain.motion(mesh(base[:, 0], base[:, 1], base[:, 2]))).ravel()
-    assert np.array_equal(base[:, :2], lab[:, :2])
-    assert np.abs(moved - lab[:, 2]).max() < 1e-11
-    assert np.abs(base[:, 2] - lab[:, 2]).max() > 0.1 * domain.cut_depth  # the motion is not trivial there
+    located = np.asarray(ng.z(mesh(lab[:, 0], lab[:, 1], lab[:, 2]))).ravel()
+    assert np.abs(located - lab[:, 2]).max() < 1e-12
+    assert np.abs(domain.motion.vec.FV().NumPy()).max() > 0.5 * domain.cut_depth
+
+
+def test_moving_the_vertices_is_the_p1_deformation_of_the_curved_mesh():
+    """move_vertically keeps the curved elements' high-order part: on a curved cylinder, the matrix
+    of a mass + stiffness form and the volume moments equal those of Mesh.SetDeformation with the
+    same P1 vertical motion, to round-off."""
+    from netgen.occ import Z, Cylinder, OCCGeometry
+
+    def curved():
+        mesh = ng.Mesh(OCCGeometry(Cylinder((0, 0, 0), Z, r=0.5, h=1.0)).GenerateMesh(maxh=0.3))
+        mesh.Curve(2)
+        return mesh
+
+    def measured(mesh):
+        space = ng.H1(mesh, order=1)
+        u, v = space.TnT()
+        form = ng.BilinearForm(space)
+        form += (u * v + ng.grad(u) * ng.grad(v)) * ng.dx(bonus_intorder=2)
+        form.Assemble()
+        moments = [ng.Integrate(f, mesh, order=6) for f in (1.0, ng.z, ng.x * ng.x + ng.z * ng.z)]
+        return form.mat.AsVector().FV().NumPy().copy(), np.array(moments)
+
+    deformed_mesh, moved_mesh = curved(), curved()
+    points = vertex_positions(moved_mesh)
+    motion = 0.2 * points[:, 2] * (1 + points[:, 0])  # a P1 motion that is not affine in the mesh
+    deformation = ng.GridFunction(ng.VectorH1(deformed_mesh, order=1))
+    deformation.components[2].vec.FV().NumPy()[:] = motion
+    deformed_mesh.SetDeformation(deformation)
+    deformed.move_vertically(moved_mesh, motion)
+    (matrix, moments), (moved_matrix, moved_moments) = measured(deformed_mesh), measured(moved_mesh)
+    assert np.array_equal(vertex_positions(moved_mesh)[:, 2], points[:, 2] + motion)
+    assert abs(moved_matrix - matrix).max() < 1e-13 * abs(matrix).max()
+    assert moved_moments == pytest.approx(moments, rel=1e-13)
+    undeformed = measured(curved())[1]
+    assert abs(moments[1] - undeformed[1]) > 1e-3  # the motion moved the centroid
 
 
 def test_lesion_metrics_use_the_reference_coordinates(case):

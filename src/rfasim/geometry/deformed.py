@@ -22,9 +22,10 @@ Construction (docs/contact.md, "Deformed configuration"):
    elements near the electrode move almost rigidly), with ∂d/∂n = 0 on the lateral walls
    (which stay vertical). Where the contact stage puts the surface on the electrode outside the
    cut (the shaft side when tilted), the vertex stops at BLOOD_FILM of its base gap: a thin
-   blood film instead of a squeezed-shut element. The motion is applied by ``Mesh.SetDeformation``, so the curved
-   (second-order) catheter surfaces are kept. Far from the catheter the surface returns to
-   z = 0: the tissue is T thick and the blood H high there, as in the reference.
+   blood film instead of a squeezed-shut element. The vertices themselves are moved
+   (:func:`move_vertically`), which keeps the curved (second-order) catheter surfaces. Far from
+   the catheter the surface returns to z = 0: the tissue is T thick and the blood H high there,
+   as in the reference.
    Where the discrete harmonic extension squeezes a tetrahedron below the blood film's ratio
    (J < BLOOD_FILM, a thin wedge spanned by one layer of interior vertices), a local max–min
    smoothing moves those vertices (:func:`raise_smallest_jacobians`).
@@ -82,10 +83,10 @@ class DeformedMeshError(RuntimeError):
 
 @dataclass
 class DeformedDomain:
-    """The moved mesh (deformation applied), its motion and the tissue's reference coordinates."""
+    """The moved mesh (its vertices in the lab frame), its motion and the tissue's reference coordinates."""
 
     meshed: MeshedDomain
-    motion: ng.GridFunction  # vertical vertex motion d [m] (scalar P1); the mesh carries (0, 0, d)
+    motion: ng.GridFunction  # vertical vertex motion d [m] (scalar P1) that carried the base mesh's vertices
     reference_points: np.ndarray  # (nv, 3) [m]: reference position of tissue vertices, deformed position of the others
     cut_depth: float  # δ_cut [m]
     surface_z: float  # height of the cut plane in the base mesh [m]
@@ -104,26 +105,6 @@ class DeformedDomain:
             "reference_map_residual_um": self.inverse_residual * 1e6,
             "mesh_smoothed_vertices": self.smoothed_vertices,
         }
-
-    def base_points(self, points: np.ndarray, iterations: int = 50, tolerance: float = 1e-12) -> np.ndarray:
-        """Base-mesh points (n, 3) that the motion carries to the lab points ``points`` (point
-        location in NGSolve works on the base mesh): ξ_z = p_z − d(ξ), fixed point, iterated at
-        each point until ξ_z moves by at most ``tolerance`` [m] (or ``iterations`` times): far
-        from the contact, where d hardly varies, after two evaluations; beside the contact rim
-        after ~30 (the points still moving are the only ones located again)."""
-        mesh = self.meshed.mesh
-        base = np.array(points, dtype=float)
-        active = np.arange(len(base))
-        for _ in range(iterations):
-            at = base[active]
-            values = np.asarray(self.motion(mesh(at[:, 0], at[:, 1], at[:, 2]))).ravel()
-            moved = points[active, 2] - values
-            change = np.abs(moved - at[:, 2])
-            base[active, 2] = moved
-            active = active[change > tolerance]
-            if not active.size:
-                break
-        return base
 
 
 def contact_frame_offset(contact: ContactResult) -> np.ndarray:
@@ -244,6 +225,17 @@ def _harmonic_motion(mesh: ng.Mesh, top_vertices: np.ndarray, top_motion: np.nda
     return motion, free_mask(free)[: mesh.nv]
 
 
+def move_vertically(mesh: ng.Mesh, motion: np.ndarray) -> None:
+    """Moves vertex i of ``mesh`` by (0, 0, motion[i]). A curved element's map is the P1
+    interpolant of its vertices plus its high-order part, which netgen keeps: the moved mesh is
+    the base mesh's map plus the P1 motion, what ``Mesh.SetDeformation`` with the motion gives
+    (the same matrices to 4e-16), without evaluating a deformation at every integration point
+    (1.6–2.3x the cost of each assembly; BENCHMARKS.md). Call before anything locates points in
+    ``mesh``."""
+    for point, dz in zip(mesh.ngmesh.Points(), motion):
+        point[2] = point.p[2] + dz
+
+
 def _tetrahedra(mesh: ng.Mesh) -> np.ndarray:
     """The vertex indices (ne, 4) of the mesh's tetrahedra."""
     return mesh.ngmesh.Elements3D().NumPy()["nodes"][:, :4].astype(np.int64) - 1
@@ -344,9 +336,7 @@ def deformed_mesh(scenario: Scenario, contact: ContactResult) -> DeformedDomain:
             f"moving the mesh onto the deformed tissue surface degenerates an element (Jacobian {jacobian:.3f} "
             f"< {MIN_JACOBIAN} at x, y, z = {', '.join(f'{c * 1e3:.2f}' for c in where)} mm); try a finer mesh resolution"
         )
-    deformation = ng.GridFunction(ng.VectorH1(mesh, order=1), "mesh_deformation")
-    deformation.components[2].vec.FV().NumPy()[:] = values
-    mesh.SetDeformation(deformation)
+    move_vertically(mesh, values)
 
     lab = vertex_positions(mesh)
     tissue = region_vertices(mesh, names.TISSUE)

@@ -288,11 +288,5 @@ def mesh_statistics(mesh: ng.Mesh) -> dict[str, int]:
 
 
 def vertex_positions(mesh: ng.Mesh) -> np.ndarray:
-    """Vertex coordinates (nv, 3) [m] of ``mesh``, moved by its deformation if it has one
-    (``Mesh.SetDeformation``, see rfasim.geometry.deformed)."""
-    points = np.array(mesh.ngmesh.Coordinates(), dtype=float)
-    deformation = mesh.deformation
-    if deformation is not None:
-        for c, component in enumerate(deformation.components):
-            points[:, c] += component.vec.FV().NumPy()[: mesh.nv]  # vertex dofs come first
-    return points
+    """Vertex coordinates (nv, 3) [m] of ``mesh`` (a copy)."""
+    return np.array(mesh.ngmesh.Coordinates(), dtype=float)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable
 
 import matplotlib
 
@@ -19,16 +18,13 @@ CATHETER_PARTS = (names.ELECTRODE, names.IRRIGATION, names.THERMISTOR, names.SHA
 
 
 def sample_plane(mesh: ng.Mesh, fields: dict[str, ng.CoefficientFunction], half_width_mm=10.0, below_mm=10.0,
-                 above_mm=6.0, step_mm=0.05, to_base: Callable[[np.ndarray], np.ndarray] | None = None) -> dict[str, np.ndarray]:
-    """Fields on the xz-plane through the catheter axis (y = 0); also the subdomain index.
-    ``to_base`` maps lab points (n, 3) [m] to the base-mesh points NGSolve locates (a moved mesh:
-    rfasim.geometry.deformed.DeformedDomain.base_points)."""
+                 above_mm=6.0, step_mm=0.05) -> dict[str, np.ndarray]:
+    """Fields on the xz-plane through the catheter axis (y = 0); also the subdomain index."""
     x = np.arange(-half_width_mm, half_width_mm + step_mm / 2, step_mm)
     z = np.arange(-below_mm, above_mm + step_mm / 2, step_mm)
     xx, zz = np.meshgrid(x, z)
     lab = np.column_stack([xx.ravel(), np.zeros(xx.size), zz.ravel()]) * 1e-3
-    base = lab if to_base is None else to_base(lab)
-    points = mesh(base[:, 0], base[:, 1], base[:, 2])
+    points = mesh(lab[:, 0], lab[:, 1], lab[:, 2])
     region_index = {name: float(i) for i, name in enumerate(names.SUBDOMAINS)}
     sampled = {"x_mm": xx, "z_mm": zz, "region": mesh.MaterialCF(region_index, default=-1.0)(points).reshape(xx.shape)}
     for key, cf in fields.items():

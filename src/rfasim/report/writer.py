@@ -73,7 +73,7 @@ def _write_contents(run: RunResult, folder: Path) -> dict:
     if run.contact is not None:
         write_contact_vtk(run.contact, folder / "contact")
         contact_figure(run.contact, folder / "contact_patch.png")
-    sampled = figures.sample_plane(run.mesh, planar, to_base=None if run.deformed is None else run.deformed.base_points)
+    sampled = figures.sample_plane(run.mesh, planar)
     angle = run.scenario.placement.signed_angle_deg
     figures.temperature_figure(
         sampled, run.scenario.lesion.threshold,

@@ -58,8 +58,7 @@ def sample_case_plane(run) -> dict[str, np.ndarray]:
         "electric_field_v_per_m": rf_off["electric_field_v_per_m"],
         "lesion_field": final["lesion_field"],
     } | velocity
-    sampled = sample_plane(run.mesh, fields, step_mm=PLANE_STEP_MM,
-                           to_base=None if run.deformed is None else run.deformed.base_points)
+    sampled = sample_plane(run.mesh, fields, step_mm=PLANE_STEP_MM)
     sampled |= surface_lesion_map(run, SURFACE_HALF_WIDTH_MM, PLANE_STEP_MM)
     arrays = {name: np.asarray(values, dtype=np.float32) for name, values in sampled.items()}
     if starts is not None:
