@@ -14,8 +14,10 @@ from rfasim.physics.flow import (
     IrrigationFlow,
     StabilisedNavierStokes,
     divergence_free_projection,
+    relative_l2_difference,
     schaefer_turek_2d1,
     solve_flow,
+    tip_ball,
 )
 
 #: a short transient mean: mass conservation does not depend on the window either
@@ -88,6 +90,55 @@ def test_later_phases_reuse_the_first_phase_factorisations():
         assert abs(d["mass_imbalance"]) < 1e-3
     assert [c.quantity for c in mass_balance_checks(later[0].diagnostics, 2.0) if not c.passed] == []
     assert later[0].diagnostics["chamber_inflow_m3_s"] > 0
+
+
+def test_the_block_solver_gives_the_factorisation_flow_to_the_solvers_tolerance():
+    """The first phase's short transient mean with the block-preconditioned FGMRes and with the
+    reused factorisation: one preconditioner set-up per step and no factorisation, mass conserved,
+    and the same mean velocity to the solvers' tolerance (each step's change to 1e-3 of its
+    residual; measured 2e-4 in the RT0 velocity at medium, docs/flow.md)."""
+    sc, meshed = _catheter()
+    settings = replace(QUICK_MEAN, steps=6, average_steps=3)
+    with ng.TaskManager():
+        flows = {solver: solve_flow(meshed.mesh, sc, meshed, 17.0, settings=replace(settings, transient_solver=solver))
+                 for solver in ("factorization", "block")}
+        tip = tip_ball(meshed.mesh, meshed.tip_centre, 5e-3)
+        difference = relative_l2_difference(meshed.mesh, flows["block"].velocity, flows["factorization"].velocity, tip)
+    d = flows["block"].diagnostics
+    assert d["factorizations"] == settings.steps and 0 < d["krylov_iterations"] < 20 * settings.steps
+    assert d["irrigation_flux_ml_min"] == pytest.approx(17.0, rel=0.01)
+    assert abs(d["mass_imbalance"]) < 1e-3
+    assert difference < 5e-3
+
+
+def test_the_block_solver_meets_its_tolerance_or_says_it_did_not():
+    """On a channel's momentum system (the unit box, one implicit-Euler step from rest with the
+    inflow held): |b − A x| ≤ tol |b| at the free dofs; with one iteration allowed and a tight
+    tolerance, MomentumSolveError instead of a wrong answer."""
+    from rfasim.physics.flow.block_solver import BlockPreconditionedSolver, MomentumSolveError
+
+    mesh = _box(0.2)
+    ns = StabilisedNavierStokes(mesh, viscosity=3e-3, dirichlet="wall|inlet")
+    ns.boundary.components[0].Set(ng.CF((ng.y * (1 - ng.y) * ng.z * (1 - ng.z) * 16, 0, 0)),
+                                  definedon=mesh.Boundaries("inlet"))
+    ns.state.vec.data = ns.boundary.vec
+    form, linear = ns._form(ns.state.components[0], 500.0, ns.state.components[0])
+    form.Assemble()
+    linear.Assemble()
+    residual = linear.vec.CreateVector()
+    residual.data = linear.vec - form.mat * ns.state.vec
+    free = np.flatnonzero(np.array(list(ns.freedofs)))
+    residual.FV().NumPy()[np.setdiff1d(np.arange(len(residual)), free)] = 0.0
+    solver = BlockPreconditionedSolver(ns.freedofs, ns.velocity_dofs(), tolerance=1e-8, max_iterations=200)
+    increment = solver.solve(form.mat, residual)
+    check = residual.CreateVector()
+    check.data = residual - form.mat * increment
+    b = residual.FV().NumPy()[free]
+    assert np.linalg.norm(check.FV().NumPy()[free]) <= 1e-8 * np.linalg.norm(b)
+    assert 0 < solver.iterations < 200 and solver.factorizations == 1
+    assert np.abs(increment.FV().NumPy()).max() > 0.1  # the step moved the fluid
+    with pytest.raises(MomentumSolveError, match="relative residual"):
+        BlockPreconditionedSolver(ns.freedofs, ns.velocity_dofs(), tolerance=1e-12, max_iterations=1).solve(form.mat, residual)
 
 
 def _box(maxh: float = 0.25) -> ng.Mesh:

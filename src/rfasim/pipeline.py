@@ -143,7 +143,8 @@ def flow_settings(scenario: Scenario, later_phase: bool) -> FlowSolverSettings:
     from the previous phase's mean and runs the shorter ``phase_steps`` window."""
     f = scenario.flow
     steps, average = (f.phase_steps, f.phase_average_steps) if later_phase else (f.steps, f.average_steps)
-    return FlowSolverSettings(mode=f.solver, time_step_s=f.time_step_s, steps=steps, average_steps=average)
+    return FlowSolverSettings(mode=f.solver, time_step_s=f.time_step_s, steps=steps, average_steps=average,
+                              transient_solver=f.linear_solver)
 
 
 def solve_flow_phases(scenario: Scenario, meshed: MeshedDomain, rates: list[float] | None = None) -> dict[float, FlowField]:

@@ -229,6 +229,11 @@ class FlowConfig(Section):
         "transient_mean", "transient_mean: mean of implicit-Euler steps (no steady state exists at Re ≈ 570); "
         "steady: Picard iterations (docs/flow.md, 'Steady or transient')"
     )
+    linear_solver: Literal["factorization", "block"] = option(
+        "factorization", "the transient steps' linear solver: factorization: GMRes preconditioned by a reused sparse "
+        "factorisation (memory ~N^1.4: 19.6 GB at the fine mesh); block: flexible GMRes with a block preconditioner "
+        "(Gauss-Seidel, AMG) rebuilt every step, memory and time ~linear in the dofs (docs/flow.md, 'Linear solvers')"
+    )
     time_step_s: float = quantity(2e-3, "s", "choose (window study, docs/flow.md)", "time step of the transient flow", gt=0)
     steps: int = option(40, "transient steps of the first irrigation phase (development + averaging)")
     average_steps: int = option(20, "the last this many steps are averaged")

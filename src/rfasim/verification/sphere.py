@@ -177,7 +177,7 @@ def sphere_flow(mesh: ng.Mesh, scenario: Scenario, settings: FlowSolverSettings)
     guess.components[0].Set(stream)
     fixed = ns.fixed_dofs()
     guess.vec.FV().NumPy()[fixed] = ns.boundary.vec.FV().NumPy()[fixed]
-    linear = transient_linear_solver(ns.freedofs, settings)
+    linear = transient_linear_solver(ns.freedofs, settings, ns.velocity_dofs())
     if settings.mode == "transient_mean":
         info = ns.transient(settings.time_step_s, settings.steps, initial=guess, average_steps=settings.average_steps,
                             linear=linear)

@@ -10,6 +10,7 @@ import ngsolve as ng
 import numpy as np
 
 from rfasim.physics.fem import ReusedFactorization, SuperLUInverse, free_mask
+from rfasim.physics.flow.block_solver import BlockPreconditionedSolver
 from rfasim.physics.flow.settings import FlowSolverSettings
 from rfasim.physics.flow.vectorised import TetP1Operator
 
@@ -127,6 +128,12 @@ class StabilisedNavierStokes:
         self.timings["linear_solve_s"] += time.perf_counter() - assembled
         return solution
 
+    def velocity_dofs(self) -> np.ndarray:
+        """Mask of the velocity components' dofs in :attr:`space` (the pressure's are the rest)."""
+        mask = np.zeros(self.space.ndof, dtype=bool)
+        mask[: self.space.components[0].ndof] = True  # a product space numbers its components' dofs in turn
+        return mask
+
     def fixed_dofs(self) -> np.ndarray:
         """Mask of the dofs held fixed (not in :attr:`freedofs`), built once."""
         if getattr(self, "_fixed_mask", None) is None or len(self._fixed_mask) != self.space.ndof:
@@ -231,10 +238,18 @@ def sparse_factorisation(matrix: ng.BaseMatrix, freedofs, method: str) -> ng.Bas
     return matrix.Inverse(freedofs, inverse=method)
 
 
-def transient_linear_solver(freedofs, settings: FlowSolverSettings) -> ReusedFactorization | None:
-    """The transient momentum steps' solver: one factorisation (``settings.factorization``)
-    reused as the GMRes preconditioner (``transient_krylov_*``, rent-or-buy refresh); None
-    (a fresh factorisation per step) when ``transient_krylov_max_iterations`` is 0."""
+def transient_linear_solver(freedofs, settings: FlowSolverSettings,
+                            velocity_dofs: np.ndarray | None = None) -> ReusedFactorization | BlockPreconditionedSolver | None:
+    """The transient momentum steps' solver (``settings.transient_solver``): with "block", FGMRes
+    with a block preconditioner of every step's matrix (``velocity_dofs``: the mask of the
+    velocity dofs); else one factorisation (``settings.factorization``) reused as the GMRes
+    preconditioner (``transient_krylov_*``, rent-or-buy refresh), or None (a fresh
+    factorisation per step) when ``transient_krylov_max_iterations`` is 0."""
+    if settings.transient_solver == "block":
+        if velocity_dofs is None:
+            raise ValueError("the block solver needs the velocity dofs")
+        return BlockPreconditionedSolver(freedofs, velocity_dofs, settings.transient_krylov_tolerance,
+                                         settings.transient_block_max_iterations)
     if settings.transient_krylov_max_iterations <= 0:
         return None
     method = settings.factorization

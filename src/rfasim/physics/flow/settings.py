@@ -45,6 +45,14 @@ class FlowSolverSettings:
     #: False: only when GMRes fails, which does not depend on the machine's load
     transient_rent_or_buy: bool = True
     transient_krylov_tolerance: float = 1e-3  # relative to the residual of the step's increment (docs/flow.md)
+    #: transient_mean: the steps' linear solver. "factorization": GMRes preconditioned by a reused
+    #: sparse factorisation (``factorization``, ``transient_krylov_max_iterations``); "block":
+    #: flexible GMRes with a block-triangular preconditioner (Gauss–Seidel on the velocity, AMG on
+    #: a Schur complement) rebuilt every step, no factorisation: memory and time about linear in
+    #: the dofs (rfasim.physics.flow.block_solver, docs/flow.md); at most
+    #: ``transient_block_max_iterations`` iterations per step
+    transient_solver: Literal["factorization", "block"] = "factorization"
+    transient_block_max_iterations: int = 100
     projection: Literal["hybrid", "mixed"] = "hybrid"  # RT0 projection solver (same solution)
     #: transient_mean: ball around the tip centre of the diagnostic mean_window_change_tip
     #: (the electrode and its near wake)

@@ -1,0 +1,113 @@
+"""Block-preconditioned flexible GMRes for the transient momentum steps: no factorisation.
+
+On the free dofs, the P1/P1 SUPG/PSPG/LSIC matrix of one implicit-Euler step splits into
+velocity (u) and pressure (p) blocks,
+
+    A = [F  Bᵀ]      F: mass/Δt, convection, viscosity, SUPG, LSIC;  Bᵀ: −∫ div v p;
+        [B  C ]      B: ∫ div u q (+ PSPG);  C: the PSPG pressure Laplacian ∫ τ_M ∇p·∇q.
+
+Right preconditioner, upper block-triangular (SIMPLE-type; Elman, Silvester & Wathen 2014,
+"Finite Elements and Fast Iterative Solvers", §9.3):
+
+    z_p = S̃⁻¹ r_p,   z_u = F̃⁻¹ (r_u − Bᵀ z_p),   S = C − B diag(F)⁻¹ Bᵀ,
+
+with F̃⁻¹ one symmetric Gauss–Seidel sweep on F and S̃⁻¹ one smoothed-aggregation AMG V-cycle on
+S (pyamg). At the flow's Δt = 2 ms the velocity block is dominated by its diagonal (mass,
+convection, SUPG, LSIC: ν/h² is ~1 % of 1/Δt), so one sweep suffices. Both parts are rebuilt from
+every step's matrix: an old one preconditions a later step about twice as badly, and the set-up
+costs about as much as two iterations. Flexible GMRes (pyamg.krylov.fgmres) because an AMG
+cycle is not a fixed linear operator; it stops at |b − A x| ≤ tol |b| (Euclidean, from the
+guess), the rule of the factorisation-preconditioned solver (``guess_norm = "euclidean"``).
+Memory and work per iteration grow linearly with the dofs (docs/flow.md, BENCHMARKS.md).
+"""
+
+from __future__ import annotations
+
+import time
+
+import ngsolve as ng
+import numpy as np
+import pyamg
+import scipy.sparse as sp
+from pyamg.krylov import fgmres
+from pyamg.relaxation.relaxation import gauss_seidel
+from scipy.sparse.linalg import LinearOperator
+
+from rfasim.physics.fem import free_mask
+
+
+class MomentumSolveError(RuntimeError):
+    """The block-preconditioned Krylov solver missed its tolerance."""
+
+
+class BlockTriangularPreconditioner:
+    """P⁻¹ of the module docstring for the free-dof matrix ``matrix`` (CSR) with the velocity
+    rows ``velocity`` (a boolean mask over its rows)."""
+
+    def __init__(self, matrix: sp.csr_matrix, velocity: np.ndarray):
+        self.u = np.flatnonzero(velocity)
+        self.p = np.flatnonzero(~velocity)
+        rows_u, rows_p = matrix[self.u], matrix[self.p]
+        self.F = rows_u[:, self.u].tocsr()
+        self.Bt = rows_u[:, self.p].tocsr()
+        B, C = rows_p[:, self.u].tocsr(), rows_p[:, self.p].tocsr()
+        schur = (C - B @ sp.diags(1.0 / self.F.diagonal()) @ self.Bt).tocsr()
+        smoother = ("gauss_seidel", {"sweep": "symmetric"})
+        self.schur = pyamg.smoothed_aggregation_solver(schur, symmetry="nonsymmetric", presmoother=smoother,
+                                                       postsmoother=smoother, max_coarse=500)
+
+    def __call__(self, residual: np.ndarray) -> np.ndarray:
+        z = np.empty_like(residual)
+        z_p = self.schur.solve(residual[self.p], x0=np.zeros(len(self.p)), maxiter=1, tol=1e-300)
+        z_u = np.zeros(len(self.u))
+        gauss_seidel(self.F, z_u, residual[self.u] - self.Bt @ z_p, iterations=1, sweep="symmetric")
+        z[self.u], z[self.p] = z_u, z_p
+        return z
+
+
+class BlockPreconditionedSolver:
+    """Solves each momentum step A x = b on ``freedofs`` by flexible GMRes with a block
+    preconditioner built from that step's A (module docstring); ``velocity_dofs``: a boolean
+    mask over all dofs, True for the velocity components. The interface of
+    :class:`rfasim.physics.fem.ReusedFactorization` (``factorizations`` counts the set-ups)."""
+
+    def __init__(self, freedofs, velocity_dofs: np.ndarray, tolerance: float, max_iterations: int,
+                 clock=time.perf_counter):
+        self.free = np.flatnonzero(free_mask(freedofs))
+        self.velocity = np.asarray(velocity_dofs, dtype=bool)[self.free]
+        self.tolerance = tolerance
+        self.max_iterations = max_iterations
+        self.clock = clock
+        self.factorizations = 0
+        self.iterations = 0
+        self.setup_s = 0.0
+        self.krylov_s = 0.0
+
+    def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector, initial: ng.BaseVector | None = None) -> ng.BaseVector:
+        """x on the free dofs (zero elsewhere) with |b − A x| ≤ tolerance |b| there; ``initial``:
+        a guess (its free dofs; not modified)."""
+        start = self.clock()
+        values, columns, pointers = matrix.CSR()
+        full = sp.csr_matrix((np.asarray(values), np.asarray(columns), np.asarray(pointers)), shape=(matrix.height, matrix.width))
+        system = full[self.free][:, self.free].tocsr()
+        del full
+        preconditioner = BlockTriangularPreconditioner(system, self.velocity)
+        self.factorizations += 1
+        set_up = self.clock()
+        self.setup_s += set_up - start
+        n = len(self.free)
+        guess = np.zeros(n) if initial is None else initial.FV().NumPy()[self.free].copy()
+        residuals: list[float] = []
+        solution, status = fgmres(system, rhs.FV().NumPy()[self.free], x0=guess, tol=self.tolerance,
+                                  maxiter=self.max_iterations, M=LinearOperator((n, n), matvec=preconditioner),
+                                  residuals=residuals)
+        self.krylov_s += self.clock() - set_up
+        self.iterations += max(len(residuals) - 1, 0)
+        if status != 0 or not np.all(np.isfinite(solution)):
+            reached = residuals[-1] / max(np.linalg.norm(rhs.FV().NumPy()[self.free]), 1e-300) if residuals else float("nan")
+            raise MomentumSolveError(f"momentum step: block-preconditioned FGMRes reached a relative residual of "
+                                     f"{reached:.2e} after {len(residuals) - 1} iterations, not {self.tolerance:.1e}")
+        out = rhs.CreateVector()
+        out.FV().NumPy()[:] = 0.0
+        out.FV().NumPy()[self.free] = solution
+        return out
