@@ -132,6 +132,7 @@ def main() -> None:
     own = HERE.parent.parent / "src"
     common = ["--resolution", args.resolution, "--threads", str(args.threads), "--cache", str(cache)]
     breakdowns = []
+    timing = ["--breakdown"] if args.breakdown else []
     if not cache.exists():
         subprocess.run([sys.executable, str(HERE), "--child", "save", *common], check=True,
                        env=os.environ | {"PYTHONPATH": str(own)})
@@ -140,7 +141,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for run in range(1, args.repeat + 1):
         for source in args.source or [own]:
-            done = subprocess.run([sys.executable, str(HERE), "--child", "time", *common], check=True, capture_output=True,
+            done = subprocess.run([sys.executable, str(HERE), "--child", "time", *common, *timing], check=True, capture_output=True,
                                   text=True, env=os.environ | {"PYTHONPATH": str(source.resolve())})
             row = json.loads(done.stdout.strip().splitlines()[-1])
             lesion = row["lesion"]
