@@ -230,9 +230,9 @@ class FlowConfig(Section):
         "steady: Picard iterations (docs/flow.md, 'Steady or transient')"
     )
     linear_solver: Literal["factorization", "block"] = option(
-        "factorization", "the transient steps' linear solver: factorization: GMRes preconditioned by a reused sparse "
-        "factorisation (memory ~N^1.4: 19.6 GB at the fine mesh); block: flexible GMRes with a block preconditioner "
-        "(Gauss-Seidel, AMG) rebuilt every step, memory and time ~linear in the dofs (docs/flow.md, 'Linear solvers')"
+        "block", "the transient steps' linear solver: block: flexible GMRes with a block preconditioner (Gauss-Seidel, "
+        "AMG) rebuilt every step, memory and time ~linear in the dofs; factorization: GMRes preconditioned by a reused "
+        "sparse factorisation (19.6 GB at the fine mesh); both stop at the same residual (docs/flow.md, 'Linear solvers')"
     )
     time_step_s: float = quantity(2e-3, "s", "choose (window study, docs/flow.md)", "time step of the transient flow", gt=0)
     steps: int = option(40, "transient steps of the first irrigation phase (development + averaging)")
