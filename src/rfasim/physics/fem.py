@@ -35,6 +35,15 @@ def entry_positions(matrix: ng.SparseMatrixd, rows: np.ndarray, columns: np.ndar
     return positions
 
 
+def free_block(matrix: ng.SparseMatrixd, free: np.ndarray):
+    """``matrix`` restricted to the rows and columns ``free`` (indices), as a SciPy CSR matrix."""
+    from scipy.sparse import csr_matrix
+
+    values, columns, pointers = matrix.CSR()
+    full = csr_matrix((np.asarray(values), np.asarray(columns), np.asarray(pointers)), shape=(matrix.height, matrix.width))
+    return full[free][:, free].tocsr()
+
+
 class SuperLUInverse(ng.BaseMatrix):
     """Sparse LU (SciPy's SuperLU) of ``matrix`` on ``freedofs``, applied as an NGSolve operator
     (zero on the other dofs). Fill-reducing ordering on the pattern of A + Aᵀ with diagonal
@@ -46,14 +55,11 @@ class SuperLUInverse(ng.BaseMatrix):
 
     def __init__(self, matrix: ng.BaseMatrix, freedofs):
         super().__init__()
-        from scipy.sparse import csr_matrix
         from scipy.sparse.linalg import splu
 
-        values, columns, pointers = matrix.CSR()
-        full = csr_matrix((np.asarray(values), np.asarray(columns), np.asarray(pointers)), shape=(matrix.height, matrix.width))
         self.free = np.flatnonzero(free_mask(freedofs))
         self.n = matrix.height
-        self.lu = splu(full[self.free][:, self.free].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
+        self.lu = splu(free_block(matrix, self.free).tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
                        options={"SymmetricMode": True})
 
     def Height(self) -> int:  # noqa: N802 (ngsolve.BaseMatrix interface)

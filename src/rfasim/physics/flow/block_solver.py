@@ -23,8 +23,6 @@ Memory and work per iteration grow linearly with the dofs (docs/flow.md, BENCHMA
 
 from __future__ import annotations
 
-import time
-
 import ngsolve as ng
 import numpy as np
 import pyamg
@@ -33,7 +31,7 @@ from pyamg.krylov import fgmres
 from pyamg.relaxation.relaxation import gauss_seidel
 from scipy.sparse.linalg import LinearOperator
 
-from rfasim.physics.fem import free_mask
+from rfasim.physics.fem import free_block, free_mask
 
 
 class MomentumSolveError(RuntimeError):
@@ -71,37 +69,26 @@ class BlockPreconditionedSolver:
     mask over all dofs, True for the velocity components. The interface of
     :class:`rfasim.physics.fem.ReusedFactorization` (``factorizations`` counts the set-ups)."""
 
-    def __init__(self, freedofs, velocity_dofs: np.ndarray, tolerance: float, max_iterations: int,
-                 clock=time.perf_counter):
+    def __init__(self, freedofs, velocity_dofs: np.ndarray, tolerance: float, max_iterations: int):
         self.free = np.flatnonzero(free_mask(freedofs))
         self.velocity = np.asarray(velocity_dofs, dtype=bool)[self.free]
         self.tolerance = tolerance
         self.max_iterations = max_iterations
-        self.clock = clock
         self.factorizations = 0
         self.iterations = 0
-        self.setup_s = 0.0
-        self.krylov_s = 0.0
 
     def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector, initial: ng.BaseVector | None = None) -> ng.BaseVector:
         """x on the free dofs (zero elsewhere) with |b − A x| ≤ tolerance |b| there; ``initial``:
         a guess (its free dofs; not modified)."""
-        start = self.clock()
-        values, columns, pointers = matrix.CSR()
-        full = sp.csr_matrix((np.asarray(values), np.asarray(columns), np.asarray(pointers)), shape=(matrix.height, matrix.width))
-        system = full[self.free][:, self.free].tocsr()
-        del full
+        system = free_block(matrix, self.free)
         preconditioner = BlockTriangularPreconditioner(system, self.velocity)
         self.factorizations += 1
-        set_up = self.clock()
-        self.setup_s += set_up - start
         n = len(self.free)
         guess = np.zeros(n) if initial is None else initial.FV().NumPy()[self.free].copy()
         residuals: list[float] = []
         solution, status = fgmres(system, rhs.FV().NumPy()[self.free], x0=guess, tol=self.tolerance,
                                   maxiter=self.max_iterations, M=LinearOperator((n, n), matvec=preconditioner),
                                   residuals=residuals)
-        self.krylov_s += self.clock() - set_up
         self.iterations += max(len(residuals) - 1, 0)
         if status != 0 or not np.all(np.isfinite(solution)):
             reached = residuals[-1] / max(np.linalg.norm(rhs.FV().NumPy()[self.free]), 1e-300) if residuals else float("nan")
