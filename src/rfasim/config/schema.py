@@ -385,7 +385,9 @@ class ProtocolConfig(Section):
         "factor by which each relaxation step after the standby irrigation exceeds the one before", ge=1, le=2
     )
     time_step_relaxation_max_s: float = quantity(
-        20.0, "s", "choose (scaled with time_step_rf_s in the same study)", "longest relaxation step", gt=0
+        60.0, "s", "choose (docs/validation.md, time_step_convergence: 20 → 60 s moves the calibration case's V by "
+        "+0.03 %, against 20 s's own +0.06 % from a 10 s / growth 1.1 reference; scaled with time_step_rf_s in the same study)",
+        "longest relaxation step", gt=0
     )
     checkpoint_interval_s: float = quantity(
         10.0, "s", "choose", "simulated time between restart checkpoints (0: none)", ge=0
