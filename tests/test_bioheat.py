@@ -166,17 +166,20 @@ def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_as
             speed.Set(factor)
             for solver in solvers:
                 solver.velocity_changed()
+        # both from the same Tⁿ: the systems compared are then those of one lagged field (each
+        # solver's own solution differs within the Krylov tolerance, which the crosswind
+        # diffusion's direction ∇Tⁿ/|∇Tⁿ| would amplify where ∇Tⁿ ≈ 0)
         previous = temperatures[0]
-        temperatures = [solver.step(T, dt, q, ng.CF(37.0)) for solver, T in zip(solvers, temperatures)]
+        temperatures = [solver.step(previous, dt, q, ng.CF(37.0)) for solver in solvers]
         # the stored heat over the constant half from M_c is the ledger's integral (order 2p + 2)
         stored = [solver.stored_heat(previous, temperatures[0], dt, order=4) for solver in solvers]
         assert abs(stored[1] - stored[0]) < 1e-11 * heating  # (0 in the cooling steps of the still case)
         whole, split = (solver.form.mat.AsVector().FV().NumPy() for solver in solvers)
-        # round-off, amplified by the crosswind diffusion's direction of ∇Tⁿ where ∇Tⁿ ≈ 0
-        # (a part at the wrong quadrature order is off by ~1e-5: session 18's bug)
+        # round-off (a part at the wrong quadrature order is off by ~1e-5: session 18's bug)
         assert abs(split - whole).max() < 1e-10 * abs(whole).max()
         whole, split = (solver._rhs.FV().NumPy() for solver in solvers)
         assert abs(split - whole).max() < 1e-10 * abs(whole).max()
         values = [T.vec.FV().NumPy() for T in temperatures]
-        assert abs(values[1] - values[0]).max() < 1e-9 * abs(values[0] - 37.0).max()
+        # equal systems, each solved to the Krylov tolerance (fem.STEP_KRYLOV_TOLERANCE = 1e-9)
+        assert abs(values[1] - values[0]).max() < 1e-8 * abs(values[0] - 37.0).max()
     assert abs(values[0] - 37.0).max() > 1.0  # the tissue heated: its coefficients changed between steps

@@ -42,7 +42,7 @@ import ngsolve as ng
 import numpy as np
 
 from rfasim.geometry.meshing import vertex_positions
-from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus, entry_positions
+from rfasim.physics.fem import STEP_KRYLOV_TOLERANCE, ReusedFactorization, curved_quadrature_bonus, entry_positions
 
 PropertyLaw = Callable[[ng.CoefficientFunction], ng.CoefficientFunction]
 
@@ -144,13 +144,12 @@ class HeatSolver:
         # The lagged shock capturing moves the advected matrix enough that an old factorization
         # preconditions GMRes poorly (~25 iterations at medium): refactorizing every step was
         # 2.5x faster there, rent-or-buy within 10 % of that and safe where factors are dear.
-        self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=velocity is None, rent_or_buy=velocity is not None)
+        self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=velocity is None, tolerance=STEP_KRYLOV_TOLERANCE,
+                                          rent_or_buy=velocity is not None)
         self.lagged = ng.GridFunction(self.space, "lagged temperature")
         self._inverse_dt = ng.Parameter(1.0)
         bonus = self._dx_bonus = curved_quadrature_bonus(mesh)
         self._dx = ng.dx(bonus_intorder=bonus)
-        region = None if advected_region is None else mesh.Materials(advected_region)
-        self._dx_advected = ng.dx(bonus_intorder=bonus, definedon=region)
         crosswind = self._advects_stabilised and shock_capturing > 0
         self._gradient_length = GradientDirectionLength(mesh) if crosswind and shock_capturing_length == "gradient" else None
         self._rho_c = heat_capacity(self.lagged)
@@ -170,22 +169,30 @@ class HeatSolver:
         self._phase_coefficients: list[tuple[ng.GridFunction, ng.CoefficientFunction]] = []
         self._tau = self._element_constant(self._supg_weight(), self._per_phase) if self._advects_stabilised else ng.CF(0.0)
         self._crosswind = self._element_constant(self._crosswind_diffusion(), False) if crosswind else None
-        self.form = self._bilinear_form(self._diffusion_terms(), self._advective_terms(crosswind=True), self._inflow_term())
+        advective = [self._galerkin_advection_term(), self._supg_streamline_term(), self._supg_mass_term(per_step=True),
+                     self._crosswind_term(), self._inflow_term()]
+        self.form = self._bilinear_form(self._diffusion_terms(), *advective)
         variable = [name for name in materials if name not in self.constant_regions]
         diffusion = [self._diffusion_terms(mesh.Materials("|".join(variable)))] if variable else []
         #: the parts of the matrix after the constant regions' M_c and K_c (see _assemble_matrix):
-        #: one assembled each step, and one when the velocity or Δt changes (None: no such part)
-        self._step_form = self._phase_form = self._supg_mass_form = None
+        #: one assembled each step; with per-phase parts, one when the velocity changes and two
+        #: when it or Δt changes (None: no such part)
+        self._step_form = self._velocity_form = self._supg_form = self._supg_mass_form = None
         if self._per_phase:
             self._step_form = self._bilinear_form(*diffusion, self._crosswind_term())
-            self._phase_form = self._bilinear_form(self._advective_terms(crosswind=False), self._inflow_term())
-            self._supg_mass_form = self._bilinear_form(self._supg_mass_term()) if self._advects_stabilised else None
+            self._velocity_form = self._bilinear_form(self._galerkin_advection_term(), self._inflow_term())
+            if self._advects_stabilised:
+                self._supg_form = self._bilinear_form(self._supg_streamline_term())
+                self._supg_mass_form = self._bilinear_form(self._supg_mass_term(per_step=False))
         elif self.constant_regions:
-            self._step_form = self._bilinear_form(*diffusion, self._advective_terms(crosswind=True), self._inflow_term())
+            self._step_form = self._bilinear_form(*diffusion, *advective)
         self._constant_parts: tuple[np.ndarray, np.ndarray] | None = None  # M_c, K_c in form.mat's entries
         self._positions: dict[int, np.ndarray] = {}  # where each part form's entries are in form.mat
-        self._phase_part: np.ndarray | None = None  # the per-phase part in form.mat's entries
-        self._phase_dt: float | None = None  # the Δt it was assembled for (None: to be refreshed)
+        #: the per-phase parts in form.mat's entries: the velocity's (None: to be refreshed) and
+        #: SUPG's streamline and mass parts (S, without 1/Δt)
+        self._velocity_part: np.ndarray | None = None
+        self._supg_parts: tuple[np.ndarray, np.ndarray] | None = None
+        self._phase_dt: float | None = None  # the Δt they were assembled for (None: to be refreshed)
         #: where the constant regions' mass is assembled once: the matrix R with R Tⁿ = the
         #: right-hand side's Tⁿ terms there (see _right_hand_side), refreshed with the phase
         self._lagged_operator: ng.BaseMatrix | None = None
@@ -208,6 +215,7 @@ class HeatSolver:
         """Tell the solver that the values behind ``velocity`` (or the inflow's β) have changed:
         its per-phase parts are refreshed at the next step."""
         self._phase_dt = None
+        self._velocity_part = None
 
     def _supg_weight(self) -> ng.CoefficientFunction:
         return supg_weight(self.velocity, self._rho_c, self._k, 1 / self._inverse_dt)
@@ -235,39 +243,51 @@ class HeatSolver:
         dx = self._dx if region is None else ng.dx(bonus_intorder=self._dx_bonus, definedon=region)
         return self._rho_c * self._inverse_dt * u * v + self._k * ng.grad(u) * ng.grad(v), dx
 
-    def _advective_terms(self, crosswind: bool) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol] | None:
-        """ρc (w·∇u) v, the SUPG term and (``crosswind``) the crosswind diffusion, on the advected
-        subdomains; None without a velocity."""
+    def _advected_measure(self, extra_order: int) -> ng.DifferentialSymbol:
+        """dx on the advected subdomains, ``extra_order`` above the bonus order. NGSolve integrates
+        a term at the sum of the trial and test orders less one for each side seen only through
+        its gradient: each advective term gets back what that takes, so that it is integrated at
+        the order of a term that holds u and v themselves, 2p + bonus (as they were, summed in one
+        integrand, until 2026-12-20), except where noted."""
+        region = None if self.advected_region is None else self.mesh.Materials(self.advected_region)
+        return ng.dx(bonus_intorder=self._dx_bonus + extra_order, definedon=region)
+
+    def _galerkin_advection_term(self) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol] | None:
+        """ρc (w·∇u) v; None without a velocity."""
         if self.velocity is None:
             return None
         u, v = self.space.TnT()
+        return self._rho_c * (self.velocity * ng.grad(u)) * v, self._advected_measure(1)
+
+    def _supg_streamline_term(self) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol] | None:
+        """SUPG's τ (ρc w·∇u − k Δu)(w·∇v) (Δu for order ≥ 2 only); None without stabilisation."""
+        if not self._advects_stabilised:
+            return None
+        u, v = self.space.TnT()
         w = self.velocity
-        advective = self._rho_c * (w * ng.grad(u)) * v
-        residual = self._rho_c * (u * self._inverse_dt + w * ng.grad(u))
+        residual = self._rho_c * (w * ng.grad(u))
         if self.space.globalorder > 1:
             hesse = u.Operator("hesse")
             residual = residual - self._k * sum(hesse[i, i] for i in range(self.mesh.dim))
-        advective += self._tau * residual * (w * ng.grad(v))
-        if crosswind and self._crosswind is not None:
-            advective += self._crosswind * ng.grad(u) * ng.grad(v)
-        return advective, self._dx_advected
+        return self._tau * residual * (w * ng.grad(v)), self._advected_measure(2)
 
     def _crosswind_term(self) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol] | None:
-        """The crosswind diffusion alone. NGSolve integrates a term of gradients only at two
-        orders below one that holds u and v themselves (as the advective terms do): the bonus
-        order keeps the quadrature of the whole form, so the parts add up to it to round-off."""
+        """The crosswind diffusion β ξ h S/|∇Tⁿ| ∇u·∇v; None where it is off."""
         if self._crosswind is None:
             return None
         u, v = self.space.TnT()
-        region = None if self.advected_region is None else self.mesh.Materials(self.advected_region)
-        return self._crosswind * ng.grad(u) * ng.grad(v), ng.dx(bonus_intorder=self._dx_bonus + 2, definedon=region)
+        return self._crosswind * ng.grad(u) * ng.grad(v), self._advected_measure(2)
 
-    def _supg_mass_term(self) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol]:
-        """τ ρc u (w·∇v) on the advected subdomains: the SUPG term's time derivative part, whose
-        Tⁿ half is on the right-hand side (at the quadrature order the right-hand side had as a
-        linear form, so that the two are equal to round-off)."""
+    def _supg_mass_term(self, per_step: bool) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol] | None:
+        """τ ρc u (w·∇v), times 1/Δt if ``per_step``: SUPG's time-derivative part, whose Tⁿ half is
+        on the right-hand side. At the quadrature order of that right-hand side's linear form
+        (2p − 1 + bonus), so that the two cancel to round-off where Tⁿ⁺¹ = Tⁿ. None without
+        stabilisation."""
+        if not self._advects_stabilised:
+            return None
         u, v = self.space.TnT()
-        return self._tau * self._rho_c * u * (self.velocity * ng.grad(v)), self._dx_advected
+        mass = self._tau * self._rho_c * u * (self.velocity * ng.grad(v))
+        return (mass * self._inverse_dt if per_step else mass), self._advected_measure(0)
 
     def _inflow_term(self) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol] | None:
         """β u v on the inflow face; None without an inflow condition."""
@@ -286,13 +306,15 @@ class HeatSolver:
                 form += integrand.Compile() * measure
         return form
 
-    def _assemble_matrix(self, phase_stale: bool) -> None:
-        """A = (1/Δt) M_c + K_c + A_p + A_s into ``form.mat``. M_c = ∫ρc u v and K_c = ∫k ∇u·∇v
-        over the constant regions are assembled once, on the first step, which assembles the
-        whole form (and so fixes the pattern). A_p, the advective and SUPG terms and the inflow
-        condition where they depend only on the velocity and Δt, is assembled when one of them
-        has changed (``phase_stale``); A_s, the rest (mass and conductivity elsewhere, the
-        crosswind diffusion), each step. The sum is the matrix of the whole form to round-off."""
+    def _assemble_matrix(self) -> None:
+        """A = (1/Δt)(M_c + S) + K_c + A_w + A_τ + A_s into ``form.mat``. M_c = ∫ρc u v and
+        K_c = ∫k ∇u·∇v over the constant regions are assembled once, on the first step, which
+        assembles the whole form (and so fixes the pattern). Where the advected subdomains are
+        constant (per-phase parts), A_w, the Galerkin advection and the inflow condition, is
+        assembled when the velocity changes, and SUPG's streamline part A_τ and mass part S when
+        it or Δt (through τ) changes (:meth:`_refresh_phase_parts`); A_s, the rest
+        (mass and conductivity elsewhere, the crosswind diffusion, and the advective terms where
+        they are not per-phase), each step. The sum is the matrix of the whole form to round-off."""
         if self._step_form is None or self._constant_parts is None:
             self.form.Assemble()
             if self._step_form is not None:
@@ -301,11 +323,21 @@ class HeatSolver:
         mass, conductivity = self._constant_parts
         values = self.form.mat.AsVector().FV().NumPy()
         values[:] = conductivity + self._inverse_dt.Get() * mass
-        if self._phase_form is not None:
-            if self._phase_part is None or phase_stale:
-                self._phase_part = self._in_whole_pattern(self._phase_form)
-            values += self._phase_part
+        if self._per_phase:
+            self._refresh_phase_parts()
+            values += self._velocity_part
+            if self._supg_parts is not None:
+                streamline, supg_mass = self._supg_parts
+                values += streamline + self._inverse_dt.Get() * supg_mass
         values += self._in_whole_pattern(self._step_form)
+
+    def _refresh_phase_parts(self) -> None:
+        """Assemble A_w if the velocity changed, A_τ and S if it or Δt did (see _assemble_matrix;
+        :meth:`velocity_changed` and :meth:`step` drop the stale ones)."""
+        if self._velocity_part is None:
+            self._velocity_part = self._in_whole_pattern(self._velocity_form)
+        if self._supg_form is not None and self._supg_parts is None:
+            self._supg_parts = (self._in_whole_pattern(self._supg_form), self._in_whole_pattern(self._supg_mass_form))
 
     def _in_whole_pattern(self, form: ng.BilinearForm) -> np.ndarray:
         """``form`` assembled, as values of ``form.mat``'s stored entries (zero where it has none)."""
@@ -356,7 +388,7 @@ class HeatSolver:
                 linear += (source * v).Compile() * self._dx
         supg_heat = lagged + source if self._supg_mass_form is None else source if heated else None
         if self._advects_stabilised and supg_heat is not None:
-            linear += (self._tau * supg_heat * (self.velocity * ng.grad(v))).Compile() * self._dx_advected
+            linear += (self._tau * supg_heat * (self.velocity * ng.grad(v))).Compile() * self._advected_measure(0)
         if self.inflow is not None:
             boundary, beta, inflow_temperature = self.inflow
             linear += beta * inflow_temperature * v * ng.ds(definedon=self.mesh.Boundaries(boundary))
@@ -366,7 +398,8 @@ class HeatSolver:
         if self._lagged_operator is None or phase_stale:
             values = self._constant_parts[0].copy()
             if self._supg_mass_form is not None:
-                values += self._in_whole_pattern(self._supg_mass_form)
+                self._refresh_phase_parts()
+                values += self._supg_parts[1]
             self._lagged_operator = self.form.mat.CreateMatrix()
             self._lagged_operator.AsVector().FV().NumPy()[:] = values * self._inverse_dt.Get()
         rhs = linear.vec.CreateVector()
@@ -425,9 +458,11 @@ class HeatSolver:
         if self._gradient_length is not None:
             self._gradient_length.update(self.lagged)
         phase_stale = self._phase_dt != dt
+        if phase_stale:
+            self._supg_parts = None
         for field, coefficient in (self._phase_coefficients if phase_stale else []) + self._step_coefficients:
             field.Set(coefficient)
-        self._assemble_matrix(phase_stale)
+        self._assemble_matrix()
         self._rhs = self._right_hand_side(source, phase_stale)  # kept for reaction()
         self._phase_dt = dt
 

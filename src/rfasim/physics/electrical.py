@@ -28,7 +28,7 @@ import numpy as np
 
 from rfasim.config.schema import Scenario
 from rfasim.geometry import names
-from rfasim.physics.fem import ReusedFactorization, curved_quadrature_bonus, free_mask
+from rfasim.physics.fem import STEP_KRYLOV_TOLERANCE, ReusedFactorization, curved_quadrature_bonus, free_mask
 
 
 @dataclass
@@ -38,9 +38,15 @@ class PotentialState:
     potential: ng.GridFunction
     voltage: float
     current: float
-    power_volume: float  # ∫ σ|∇Φ|²
+    #: ∫_Ω_m σ|∇Φ|² of every subdomain m [W]
+    power_by_material: dict[str, float]
     power_external: float  # R ∫Γout (σ∇Φ·n)² = ∫Γout Φ²/R
     target_power: float
+
+    @property
+    def power_volume(self) -> float:
+        """∫ σ|∇Φ|² over the domain [W]."""
+        return float(sum(self.power_by_material.values()))
 
     @property
     def impedance(self) -> float:
@@ -65,7 +71,7 @@ class PotentialSolver:
         self.robin = mesh.Boundaries(robin)
         self.external_resistance = external_resistance
         self._driven_name = driven
-        self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True)
+        self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True, tolerance=STEP_KRYLOV_TOLERANCE)
         self._last_unit: ng.BaseVector | None = None  # the last V = 1 solution (solve_at_power)
         self._form: ng.BilinearForm | None = None  # the form of the last σ (see _forms)
         self._form_sigma: ng.CoefficientFunction | None = None
@@ -140,7 +146,8 @@ class PotentialSolver:
             potential=unit,
             voltage=scale,
             current=current,
-            power_volume=ng.Integrate(sigma * ng.grad(unit) ** 2, self.mesh, order=order),
+            power_by_material=dict(zip(self.mesh.GetMaterials(), ng.Integrate(
+                (sigma * ng.grad(unit) ** 2).Compile(), self.mesh, order=order, region_wise=True))),
             power_external=ng.Integrate(
                 unit**2 / self.external_resistance, self.mesh, ng.BND, definedon=self.robin, order=order
             ),

@@ -321,7 +321,7 @@ class ElectroThermal:
                 following = self.heat.step(temperature, step.dt, source, self.boundary_temperature)
             except FloatingPointError as error:
                 raise SolverDivergence(f"t = {step.t_end:.2f} s: {error}") from None
-            ledger = self.ledger.step(temperature, following, step.dt, source, solution)
+            ledger = self.ledger.step(temperature, following, step.dt, solution)
             start = temperature.vec.FV().NumPy()[tissue_vertices]
             end = following.vec.FV().NumPy()[tissue_vertices]
             death = scenario.cell_death

@@ -83,6 +83,13 @@ class SuperLUInverse(ng.BaseMatrix):
         out[self.free] = self.lu.solve(x.FV().NumPy()[self.free])
 
 
+#: the Krylov tolerance of the heat and potential steps (ReusedFactorization's, relative to the
+#: right-hand side in the preconditioned norm). 1e-9 instead of 1e-11 left the default case's
+#: lesion unchanged to 1e-5 and its hottest temperature at RF off within 5e-5 K, with a fifth fewer
+#: heat and a third fewer potential iterations (BENCHMARKS.md, 2026-12-20)
+STEP_KRYLOV_TOLERANCE = 1e-9
+
+
 class ReusedFactorization:
     """Solves a sequence of systems A_n x = b_n whose matrices change slowly (coefficients lagged
     in temperature, or a lagged wind): the sparse direct factorization of an earlier A

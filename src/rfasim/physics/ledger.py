@@ -53,11 +53,7 @@ class EnergyLedger:
         self.regions = regions
         self.mesh = mesh = heat.mesh
         self.body_temperature = body_temperature_c
-        p = heat.space.globalorder
-        self._order = 2 * p + 2
-        # σ(Tⁿ)|∇Φ|² is a polynomial of degree p + 2(p − 1) on a straight element: one order above
-        # it (P1: order 2, 4x cheaper than order 4, the same split to 2e-6)
-        self._power_order = 3 * p - 1
+        self._order = 2 * heat.space.globalorder + 2
         # each held dof belongs to the first boundary that holds it (a dof on an edge between two)
         taken = np.zeros(heat.space.ndof, dtype=bool)
         self._held_dofs: dict[str, np.ndarray] = {}
@@ -67,15 +63,15 @@ class EnergyLedger:
             self._held_dofs[boundary] = np.flatnonzero(dofs)
 
     def step(self, previous: ng.GridFunction, following: ng.GridFunction, dt: float,
-             source: ng.CoefficientFunction | float, potential: PotentialState | None) -> dict[str, float]:
-        """The ledger of the step that took ``previous`` to ``following`` with the heat
-        ``source`` of the potential solution ``potential`` (None and 0.0 without RF; its
-        ``power_external`` is the power outside) [W], and the relative imbalance. Call right
-        after :meth:`HeatSolver.step` (it reads the step's system)."""
-        heat, mesh, order = self.heat, self.mesh, self._order
+             potential: PotentialState | None) -> dict[str, float]:
+        """The ledger of the step that took ``previous`` to ``following`` with the Joule heat of
+        the potential solution ``potential`` (None without RF; its ``power_by_material`` is the
+        heat source, its ``power_external`` the power outside) [W], and the relative imbalance.
+        Call right after :meth:`HeatSolver.step` (it reads the step's system)."""
+        heat, order = self.heat, self._order
         row = {f"power_{region}_w": 0.0 for region in (*self.regions, "external")}
         if potential is not None:
-            per_material = dict(zip(mesh.GetMaterials(), ng.Integrate(source.Compile(), mesh, order=self._power_order, region_wise=True)))
+            per_material = potential.power_by_material
             for region, parts in self.regions.items():
                 row[f"power_{region}_w"] = float(sum(per_material.get(part, 0.0) for part in parts))
             row["power_external_w"] = potential.power_external
