@@ -382,7 +382,8 @@ class ProtocolConfig(Section):
     )
     relaxation_step_growth: float = quantity(
         1.2, "1", "choose (scaled steps in the same study)",
-        "factor by which each relaxation step after the standby irrigation exceeds the one before", ge=1, le=2
+        "mean factor by which each relaxation step after the standby irrigation exceeds the one before "
+        "(in stretches of round(ln 2 / ln growth) equal steps, each twice the one before)", ge=1, le=2
     )
     time_step_relaxation_max_s: float = quantity(
         60.0, "s", "choose (docs/validation.md, time_step_convergence: 20 → 60 s moves the calibration case's V by "

@@ -76,13 +76,19 @@ def _equal_steps(start: float, duration: float, max_dt: float, **kind) -> list[S
 
 
 def _graded_steps(start: float, duration: float, first_dt: float, growth: float, max_dt: float) -> list[Step]:
-    """Steps dt_k = min(first_dt·growthᵏ, max_dt) covering ``duration``; a last remainder shorter
-    than half a step joins the step before it."""
-    ends, t, dt = [], 0.0, first_dt
+    """Steps dt_k = min(first_dt·2^⌊k/m⌋, max_dt), k = 0, 1, …, covering ``duration``: stretches
+    of m = round(ln 2 / ln growth) equal steps (none for growth 1), each twice the one before, so
+    on average each step is about ``growth`` times the one before, and Δt takes few values (a new
+    Δt re-assembles the heat solver's SUPG parts, HeatSolver._refresh_phase_parts); growth^½
+    doubles m, a nested refinement. A last remainder shorter than half a step joins the step
+    before it."""
+    stretch = math.inf if growth == 1 else max(1, round(math.log(2) / math.log(growth)))
+    ends, t, k = [], 0.0, 0
     while duration - t > 1e-9 * duration:
+        dt = min(first_dt * 2.0 ** (k // stretch), max_dt)
         t = min(t + dt, duration)
         ends.append(t)
-        dt = min(dt * growth, max_dt)
+        k += 1
     if len(ends) > 1 and ends[-1] - ends[-2] < 0.5 * (ends[-2] - (ends[-3] if len(ends) > 2 else 0.0)):
         del ends[-2]
     return [Step(t_end=start + end, dt=end - previous, power=0.0, irrigation_ml_min=0.0)
