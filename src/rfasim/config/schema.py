@@ -386,7 +386,7 @@ class ProtocolConfig(Section):
         "(in stretches of round(ln 2 / ln growth) equal steps, each twice the one before)", ge=1, le=2
     )
     time_step_relaxation_max_s: float = quantity(
-        60.0, "s", "choose (docs/validation.md, time_step_convergence: 20 → 60 s moves the calibration case's V by "
+        60.0, "s", "choose (docs/model.md, the relaxation's steps: 20 → 60 s moves the calibration case's V by "
         "+0.03 %, against 20 s's own +0.06 % from a 10 s / growth 1.1 reference; scaled with time_step_rf_s in the same study)",
         "longest relaxation step", gt=0
     )
