@@ -120,6 +120,7 @@ class HeatSolver:
         #: the subdomains where the velocity can be non-zero (None: all); the advective and
         #: stabilisation terms are integrated there only
         self.advected_region = advected_region
+        self._advected_subdomains = None if advected_region is None else mesh.Materials(advected_region)
         #: (boundary, β = ρc_in|w·n| [W/(m²K)], T_in [°C]) of the weak inflow condition, or None
         self.inflow = inflow
         self.space = ng.H1(mesh, order=order, dirichlet=dirichlet)
@@ -159,7 +160,7 @@ class HeatSolver:
         #: matrices are assembled once, and each step only the rest (see _assemble_matrix)
         self.constant_regions = tuple(name for name in constant_regions if name in materials)
         advected = materials if advected_region is None else [
-            name for name, inside in zip(materials, mesh.Materials(advected_region).Mask()) if inside]
+            name for name, inside in zip(materials, self._advected_subdomains.Mask()) if inside]
         #: where the advected subdomains all have constant ρc and k, τ and the advective and SUPG
         #: terms depend only on the velocity and Δt: they are refreshed when one of them changes
         #: (:meth:`velocity_changed`), and only the crosswind diffusion each step
@@ -249,8 +250,7 @@ class HeatSolver:
         its gradient: each advective term gets back what that takes, so that it is integrated at
         the order of a term that holds u and v themselves, 2p + bonus (as they were, summed in one
         integrand, until 2026-12-20), except where noted."""
-        region = None if self.advected_region is None else self.mesh.Materials(self.advected_region)
-        return ng.dx(bonus_intorder=self._dx_bonus + extra_order, definedon=region)
+        return ng.dx(bonus_intorder=self._dx_bonus + extra_order, definedon=self._advected_subdomains)
 
     def _galerkin_advection_term(self) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol] | None:
         """ρc (w·∇u) v; None without a velocity."""

@@ -51,7 +51,7 @@ class EnergyLedger:
                  regions: dict[str, tuple[str, ...]]):
         self.heat = heat
         self.regions = regions
-        self.mesh = mesh = heat.mesh
+        mesh = heat.mesh
         self.body_temperature = body_temperature_c
         self._order = 2 * heat.space.globalorder + 2
         # each held dof belongs to the first boundary that holds it (a dof on an edge between two)
