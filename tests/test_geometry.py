@@ -138,21 +138,29 @@ def test_wall_layers_are_thin_tetrahedra_in_the_blood_that_keep_every_area_and_v
         assert area(layered_mesh, name) == pytest.approx(VERTICAL_AREAS[name], rel=0.01), name
     for name in VERTICAL_VOLUMES:
         assert volume(layered_mesh, name) == pytest.approx(VERTICAL_VOLUMES[name], rel=0.01), name
-    # far from the catheter the layers stack up from the tissue surface: 0.02, 0.05, 0.095, 0.1625 mm
+    # beside the catheter the layers stack up from the tissue surface: 0.02, 0.05, 0.095, 0.1625 mm
     heights = wall_layer_thicknesses(scenario(mesh={"wall_layer_count": 4}))
     assert [h / MM for h in heights] == pytest.approx([0.02, 0.03, 0.045, 0.0675])
     points = vertex_positions(layered_mesh)
-    far = points[(abs(points[:, 0] - 20 * MM) < 3 * MM) & (abs(points[:, 1]) < 3 * MM) & (points[:, 2] > 0) & (points[:, 2] < 0.3 * MM)]
-    levels = sorted(set(round(z / MM, 4) for z in far[:, 2]))
+    beside = points[(abs(points[:, 0] - 4 * MM) < 1 * MM) & (abs(points[:, 1]) < 1 * MM) & (points[:, 2] > 0) & (points[:, 2] < 0.3 * MM)]
+    levels = sorted(set(round(z / MM, 4) for z in beside[:, 2]))
     assert levels[:4] == pytest.approx([0.02, 0.05, 0.095, 0.1625], abs=1e-4)
+    # and none far from it (full within mesh.wall_layer_radius_mm = 6 mm of the tip, none beyond 9 mm)
+    far = points[(abs(points[:, 0] - 20 * MM) < 3 * MM) & (abs(points[:, 1]) < 3 * MM) & (points[:, 2] > 0) & (points[:, 2] < 0.3 * MM)]
+    assert len(far) == 0
 
 
-def test_wall_layers_that_netgen_cannot_grow_are_reported_in_one_line():
-    # tilted 30°, the layers' end on the catheter fails to mesh (docs/calibration.md): a stage
-    # failure that names the setting, not netgen's bare "Meshing failed!"
-    from rfasim.geometry.meshing import MeshGenerationError, generate_mesh
-    with pytest.raises(MeshGenerationError, match="mesh.wall_layer_count = 4 wall layers"):
-        generate_mesh(scenario(mesh={"resolution": "coarse", "wall_layer_count": 4}, placement={"angle_deg": 30.0}))
+@pytest.mark.parametrize("angle", [30.0, 60.0, 90.0])
+def test_wall_layers_mesh_at_tilt_and_keep_the_catheters_parts(angle):
+    # netgen's own boundary layers failed to mesh from ~20° tilt (docs/calibration.md)
+    from rfasim.geometry.meshing import generate_mesh
+    mesh = generate_mesh(scenario(mesh={"resolution": "coarse", "wall_layer_count": 4}, placement={"angle_deg": angle})).mesh
+    for name in (names.ELECTRODE_TOP, names.IRRIGATION_INLET, names.PORE_OUTLET, names.THERMISTOR_SURFACE):
+        assert area(mesh, name) == pytest.approx(TILT_INVARIANT_AREAS[name], rel=0.01), name
+    for name in (names.ELECTRODE, names.IRRIGATION, names.THERMISTOR, names.BOARD):
+        assert volume(mesh, name) == pytest.approx(VERTICAL_VOLUMES[name], rel=0.01), name
+    total = sum(volume(mesh, name) for name in names.SUBDOMAINS)
+    assert total == pytest.approx(math.pi * R**2 * (H_b + H_t + H_p), rel=1e-4)
 
 
 def _surface_triangles(mesh: ng.Mesh, name: str) -> tuple[list[float], list[float]]:

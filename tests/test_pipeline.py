@@ -96,6 +96,23 @@ def test_divergence_stops_the_run(monkeypatch):
         run_scenario(s)
 
 
+def test_a_flow_solver_that_misses_its_tolerance_stops_the_run(monkeypatch):
+    """The block-preconditioned momentum solver's failure becomes a stage failure (one line at
+    the CLI, exit 3), not a traceback."""
+    from types import SimpleNamespace
+
+    from rfasim.pipeline import solve_flow_phases
+    from rfasim.physics.flow import IrrigationFlow, MomentumSolveError
+
+    def fails(self, *args, **kwargs):
+        raise MomentumSolveError("momentum step: block-preconditioned FGMRes reached a relative residual of 2e-01")
+
+    monkeypatch.setattr(IrrigationFlow, "__init__", lambda self, *args, **kwargs: None)
+    monkeypatch.setattr(IrrigationFlow, "solve", fails)
+    with pytest.raises(SolverDivergence, match="flow at 17 mL/min: momentum step"):
+        solve_flow_phases(scenario(flow={"model": "navier_stokes"}), SimpleNamespace(mesh=None))
+
+
 def test_the_cell_death_fit_recovers_a_known_offset(runs):
     # targets made by replaying the 0° run with k₁ offset by 8 K: the fit (`rfasim calibrate
     # --cell-death`) must find 8 K again, and report the run's literature lesion beside it

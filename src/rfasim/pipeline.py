@@ -28,7 +28,7 @@ from rfasim.physics.checkpoint import CheckpointStore, mesh_fingerprint
 from rfasim.physics.contact import ContactDivergence, ContactResult, ContactSettings, solve_contact
 from rfasim.physics.celldeath import replay, step_state
 from rfasim.physics.electrothermal import ElectroThermal, ElectroThermalResult, SolverDivergence, cell_death_model, protocol_steps
-from rfasim.physics.flow import FlowField, FlowSolverSettings, IrrigationFlow
+from rfasim.physics.flow import FlowField, FlowSolverSettings, IrrigationFlow, MomentumSolveError
 
 #: what a stage raises when it cannot deliver a converged, finite state (the CLI exits 3)
 STAGE_FAILURES = (SolverDivergence, ContactDivergence, DeformedMeshError, MeshGenerationError)
@@ -163,7 +163,7 @@ def solve_flow_phases(scenario: Scenario, meshed: MeshedDomain, rates: list[floa
                     f"{previous.diagnostics['final_change']:.1e} after {settings.max_iterations} iterations); "
                     "flow.solver = \"transient_mean\" is the default for this reason (docs/flow.md)"
                 )
-        except FloatingPointError as error:
+        except (FloatingPointError, MomentumSolveError) as error:
             raise SolverDivergence(f"flow at {rate:g} mL/min: {error}") from None
         fields[rate] = previous
     return fields

@@ -557,10 +557,9 @@ class MeshConfig(Section):
     element_order: int = option(1, "polynomial order of the potential and temperature elements")
     geometry_order: int = option(2, "order of the curved-element geometry approximation")
     wall_layer_count: int = option(
-        0, "element layers grown from the tissue–blood interface into the blood, split into tetrahedra "
-        "(0: none, the default: on the catheter mesh they leave inverted curved elements at the contact rim and fail "
-        "to mesh from ~20° tilt, docs/calibration.md); 4 resolve the thermal boundary layer of the heated flat plate "
-        "(docs/validation.md)",
+        0, "element layers inserted at the walls the blood washes (tissue surface, electrode, shaft, pore outlets) "
+        "within mesh.wall_layer_radius_mm of the tip, rfasim.geometry.layers (0: none); 4 resolve the thermal "
+        "boundary layer of the heated flat plate and sphere (docs/validation.md)",
         source="docs/validation.md",
     )
     wall_layer_first_mm: float = quantity(
@@ -569,6 +568,13 @@ class MeshConfig(Section):
     )
     wall_layer_growth: float = quantity(
         1.5, "1", "docs/validation.md (heated flat plate)", "thickness ratio of consecutive wall layers", ge=1.0, le=3.0,
+    )
+
+    wall_layer_radius_mm: float = quantity(
+        6.0, "mm", "choose: the calibration case's published width is 7.26 mm (radius 3.6 mm); the heated tissue "
+        "surface lies within ~5 mm of the tip",
+        "the wall layers have their full thickness within this distance of the tip sphere's centre and taper to "
+        "none at 1.5 times it", gt=0, le=20.0,
     )
 
     wall_refinement_levels: int = option(

@@ -43,7 +43,7 @@ sliver handling of the prescribed placement.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import ngsolve as ng
 import numpy as np
@@ -51,7 +51,10 @@ from scipy.interpolate import LinearNDInterpolator
 
 from rfasim.config.schema import Scenario
 from rfasim.geometry import names
-from rfasim.geometry.meshing import MeshedDomain, generate_mesh, resolution_of, vertex_positions
+from rfasim.geometry.layers import curved_with_wall_layers
+from rfasim.geometry.meshing import (
+    WASHED_WALLS, MeshedDomain, generate_mesh, resolution_of, vertex_positions, wall_layer_thicknesses,
+)
 from rfasim.geometry.tissue import boundary_vertices, region_vertices
 from rfasim.physics.contact import ContactResult, capsule_signed_distance
 from rfasim.physics.fem import free_mask
@@ -86,7 +89,7 @@ class DeformedDomain:
     """The moved mesh (its vertices in the lab frame), its motion and the tissue's reference coordinates."""
 
     meshed: MeshedDomain
-    motion: ng.GridFunction  # vertical vertex motion d [m] (scalar P1) that carried the base mesh's vertices
+    motion: ng.GridFunction  # vertical vertex motion d [m] (scalar P1, on the mesh before any wall layers) that carried the base mesh's vertices
     reference_points: np.ndarray  # (nv, 3) [m]: reference position of tissue vertices, deformed position of the others
     cut_depth: float  # δ_cut [m]
     surface_z: float  # height of the cut plane in the base mesh [m]
@@ -236,6 +239,25 @@ def move_vertically(mesh: ng.Mesh, motion: np.ndarray) -> None:
         point[2] = point.p[2] + dz
 
 
+def _with_wall_layers(meshed: MeshedDomain, scenario: Scenario, moved: np.ndarray) -> MeshedDomain:
+    """The moved mesh with the scenario's wall layers (rfasim.geometry.layers), curved again. The
+    tissue surface and the edges with moved vertices are left straight: the plane they were cut
+    from is not where they are now, and the P1 motion of a plane carries no curvature (what
+    :func:`move_vertically` kept of them: none)."""
+    ngmesh = meshed.mesh.ngmesh
+    for descriptor in ngmesh.FaceDescriptors():
+        if descriptor.bcname == names.TISSUE_TOP:
+            descriptor.surfnr = -1
+    segments = ngmesh.Elements1D().NumPy()
+    edges = ngmesh.EdgeDescriptors()
+    for index in np.unique(segments["index"][moved[segments["nodes"].astype(np.int64) - 1].any(axis=1)]):
+        edges[int(index) - 1].edgenr = -1
+    _, mesh, _ = curved_with_wall_layers(ngmesh, WASHED_WALLS, names.BLOOD, wall_layer_thicknesses(scenario),
+                                         meshed.tip_centre, scenario.mesh.si("wall_layer_radius_mm"),
+                                         scenario.mesh.geometry_order)
+    return replace(meshed, mesh=mesh)
+
+
 def _tetrahedra(mesh: ng.Mesh) -> np.ndarray:
     """The vertex indices (ne, 4) of the mesh's tetrahedra."""
     return mesh.ngmesh.Elements3D().NumPy()["nodes"][:, :4].astype(np.int64) - 1
@@ -313,7 +335,9 @@ def deformed_mesh(scenario: Scenario, contact: ContactResult) -> DeformedDomain:
     samples = deformed_surface_samples(contact, spacing)
     cut = cut_depth(contact, radius)
     surface_z = -(depth - cut)
-    placed = scenario.model_copy(update={"placement": scenario.placement.model_copy(update={"indentation_mm": depth * 1e3})})
+    # the wall layers go into the moved mesh, where they can follow the deformed tissue surface
+    placed = scenario.model_copy(update={"placement": scenario.placement.model_copy(update={"indentation_mm": depth * 1e3}),
+                                         "mesh": scenario.mesh.model_copy(update={"wall_layer_count": 0})})
     meshed = generate_mesh(placed, surface_z)
     mesh = meshed.mesh
 
@@ -337,6 +361,9 @@ def deformed_mesh(scenario: Scenario, contact: ContactResult) -> DeformedDomain:
             f"< {MIN_JACOBIAN} at x, y, z = {', '.join(f'{c * 1e3:.2f}' for c in where)} mm); try a finer mesh resolution"
         )
     move_vertically(mesh, values)
+    if scenario.mesh.wall_layer_count:
+        meshed = _with_wall_layers(meshed, scenario, values != 0)
+        mesh = meshed.mesh
 
     lab = vertex_positions(mesh)
     tissue = region_vertices(mesh, names.TISSUE)

@@ -20,12 +20,13 @@ import ngsolve as ng
 import netgen.meshing
 import numpy as np
 from scipy.spatial import cKDTree
-from netgen.meshing import BoundaryLayerParameters, MeshingParameters, MeshingStep, NgException
+from netgen.meshing import MeshingParameters
 from netgen.occ import OCCGeometry
 
 from rfasim.config.schema import Scenario
 from rfasim.geometry import names
 from rfasim.geometry.domain import assemble
+from rfasim.geometry.layers import curved_with_wall_layers
 from rfasim.provenance import source_fingerprint
 
 
@@ -119,7 +120,7 @@ class MeshedDomain:
 
 
 def wall_layer_thicknesses(scenario: Scenario) -> list[float]:
-    """Thicknesses [m] of the element layers grown from the tissue–blood interface into the
+    """Thicknesses [m] of the element layers at the washed walls, from the wall into the
     blood: the first ``mesh.wall_layer_first_mm`` × ``mesh.size_factor``, each next one
     ``mesh.wall_layer_growth`` times thicker."""
     m = scenario.mesh
@@ -127,53 +128,31 @@ def wall_layer_thicknesses(scenario: Scenario) -> list[float]:
     return [first * m.wall_layer_growth**i for i in range(m.wall_layer_count)]
 
 
-def _wall_layers(ngmesh_surface, shape, scenario: Scenario) -> list[BoundaryLayerParameters]:
-    """The wall layers on the tissue–blood interface, addressed by face number: the faces are
-    named from a surface mesh of the same geometry (the numbering is OpenCascade's)."""
-    thicknesses = wall_layer_thicknesses(scenario)
-    for number, solid in enumerate(shape.solids, start=1):
-        ngmesh_surface.SetMaterial(number, solid.name)
-    name_boundaries(ngmesh_surface, scenario)
-
-    def faces(*boundaries: str) -> list[int]:
-        return [number for number, descriptor in enumerate(ngmesh_surface.FaceDescriptors(), start=1)
-                if descriptor.bcname in boundaries]
-
-    blood = [number for number, solid in enumerate(shape.solids, start=1) if solid.name == names.BLOOD]
-    # the layers end on the catheter, which meets the tissue surface at an angle: projected onto it
-    catheter = faces(names.ELECTRODE_BLOOD, names.SHAFT_BLOOD, names.PORE_OUTLET)
-    return [BoundaryLayerParameters(boundary=faces(names.TISSUE_TOP), thickness=thicknesses, domain=blood[0],
-                                    project_boundaries=catheter, disable_curving=False)]
-
-
 def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
     """Mesh of the whole domain for the scenario's placement and resolution, curved to
     ``mesh.geometry_order``, with named subdomains and boundaries (blood–tissue plane at
     ``surface_z`` [m], see domain.layers), and thin element layers on the blood side of the
-    tissue–blood interface (:func:`wall_layer_thicknesses`; netgen's prism layers, split into
-    tetrahedra so that every stage sees a tetrahedral mesh). With ``RFASIM_MESH_CACHE`` set, a
+    walls the blood washes near the tip (:func:`wall_layer_thicknesses`, rfasim.geometry.layers:
+    prisms split into tetrahedra, so that every stage sees a tetrahedral mesh). With
+    ``RFASIM_MESH_CACHE`` set, a
     domain meshed before is loaded instead (:func:`cached_mesh_path`): the same vertices and
     elements, curved again from the same shape."""
     resolution = resolution_of(scenario)
     mm = 1e-3
 
-    def geometry():
-        shape, catheter, indentation = assemble(scenario, surface_z)
-        for solid in shape.solids:
-            if solid.name in (names.ELECTRODE, names.IRRIGATION, names.THERMISTOR):
-                solid.maxh = resolution.electrode_h_mm * mm
-                for face in solid.faces:
-                    face.maxh = resolution.electrode_h_mm * mm
-        return shape, catheter, indentation
-
-    shape, catheter, indentation = geometry()
+    shape, catheter, indentation = assemble(scenario, surface_z)
+    for solid in shape.solids:
+        if solid.name in (names.ELECTRODE, names.IRRIGATION, names.THERMISTOR):
+            solid.maxh = resolution.electrode_h_mm * mm
+            for face in solid.faces:
+                face.maxh = resolution.electrode_h_mm * mm
     cached = cached_mesh_path(scenario, surface_z)
     if cached is None:
-        ngmesh = _generated(scenario, resolution, shape, catheter, geometry)
+        ngmesh = _generated(scenario, resolution, shape, catheter)
     else:
         with _generation_lock(cached):  # processes meshing the same domain at once: one meshes, the others load
             if not cached.exists():
-                _save_atomically(_generated(scenario, resolution, shape, catheter, geometry), cached)
+                _save_atomically(_generated(scenario, resolution, shape, catheter), cached)
         # loaded also right after saving: the file rounds the coordinates at ~1e-17 m, and every
         # process must see the same vertices (the checkpoints' mesh fingerprint)
         ngmesh = netgen.meshing.Mesh()
@@ -230,26 +209,14 @@ def _save_atomically(ngmesh, path: Path) -> None:
     os.replace(temporary, path)
 
 
-def _generated(scenario: Scenario, resolution: Resolution, shape, catheter, geometry):
-    """netgen's mesh of ``shape`` with the scenario's wall layers, its boundaries named."""
-    layers = []
-    if scenario.mesh.wall_layer_count:
-        surface = OCCGeometry(shape).GenerateMesh(meshing_parameters(resolution, catheter.tip_centre),
-                                                  perfstepsend=MeshingStep.MESHSURFACE)
-        layers = _wall_layers(surface, shape, scenario)
-        shape, catheter, indentation = geometry()  # a fresh shape: netgen keeps state on the meshed one
-    try:
-        ngmesh = OCCGeometry(shape).GenerateMesh(meshing_parameters(resolution, catheter.tip_centre), boundary_layers=layers)
-    except NgException as error:
-        if not layers:
-            raise
-        raise MeshGenerationError(
-            f"netgen could not grow mesh.wall_layer_count = {scenario.mesh.wall_layer_count} wall layers for this placement "
-            f"({error}; they fail from ~20° tilt: docs/calibration.md); set mesh.wall_layer_count = 0"
-        ) from error
-    if layers:
-        ngmesh.Split2Tets()
+def _generated(scenario: Scenario, resolution: Resolution, shape, catheter):
+    """netgen's mesh of ``shape``, its boundaries named, with the scenario's wall layers."""
+    ngmesh = OCCGeometry(shape).GenerateMesh(meshing_parameters(resolution, catheter.tip_centre))
     name_boundaries(ngmesh, scenario)
+    thicknesses = wall_layer_thicknesses(scenario)
+    if thicknesses:
+        ngmesh, _, _ = curved_with_wall_layers(ngmesh, WASHED_WALLS, names.BLOOD, thicknesses, catheter.tip_centre,
+                                               scenario.mesh.si("wall_layer_radius_mm"), scenario.mesh.geometry_order)
     return ngmesh
 
 

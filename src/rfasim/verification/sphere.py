@@ -40,8 +40,8 @@ which separates the heat scheme's error from the flow's.
 
 The mesh is the pipeline's around the electrode (rfasim.geometry.meshing: the preset's electrode
 size on the sphere, its lesion-zone size within the zone radius, far-field size and grading,
-curved to the geometry order), optionally with netgen's wall layers grown from the sphere into
-the fluid and split into tetrahedra as the pipeline does at the tissue–blood interface.
+curved to the geometry order), optionally with the pipeline's wall layers on the sphere
+(rfasim.geometry.layers).
 """
 
 from __future__ import annotations
@@ -52,10 +52,10 @@ from dataclasses import dataclass, field
 
 import ngsolve as ng
 import numpy as np
-from netgen.meshing import BoundaryLayerParameters
 from netgen.occ import Box, OCCGeometry, Pnt, Sphere, X
 
 from rfasim.config.schema import Scenario
+from rfasim.geometry.layers import curved_with_wall_layers
 from rfasim.geometry.meshing import meshing_parameters, refine_walls, resolution_of, wall_layer_thicknesses
 from rfasim.physics.bioheat import HeatSolver
 from rfasim.physics.flow import DivergenceFreeProjection, FlowSolverSettings, StabilisedNavierStokes, transient_linear_solver
@@ -80,13 +80,6 @@ WALL_EXCESS_K = 10.0
 STEADY_STEPS = 5
 STEADY_STEP_S = 1e6
 FLUID = "fluid"
-#: netgen's layer elements left straight (``disable_curving``): curved to geometry order 2 as the
-#: pipeline's interface layers are (disable_curving=False), 142 (coarse) and 282 (medium) layer
-#: elements get a negative Jacobian at integration points, and the RT0 projection stops with
-#: "CalcLU: matrix singular"; straight, none is inverted (coarse, medium, fine)
-LAYER_CURVING_DISABLED = True
-
-
 def whitaker_nusselt(reynolds: float, prandtl: float) -> float:
     """Whitaker's mean Nusselt number of a sphere, constant properties."""
     return WHITAKER_CONDUCTION + (WHITAKER_A * reynolds**0.5 + WHITAKER_B * reynolds ** (2 / 3)) * prandtl**WHITAKER_PRANDTL_EXPONENT
@@ -139,11 +132,10 @@ def sphere_mesh(scenario: Scenario, wall_layers: bool | None = None) -> ng.Mesh:
     ball.faces.maxh = resolution.electrode_h_mm * 1e-3
     body = box - ball
     body.solids.name = FLUID
-    layers = ([BoundaryLayerParameters(boundary="sphere", thickness=thicknesses, domain=FLUID, disable_curving=LAYER_CURVING_DISABLED)]
-              if wall_layers else [])
-    ngmesh = OCCGeometry(body).GenerateMesh(meshing_parameters(resolution, (0.0, 0.0, 0.0)), boundary_layers=layers)
-    if layers:
-        ngmesh.Split2Tets()
+    ngmesh = OCCGeometry(body).GenerateMesh(meshing_parameters(resolution, (0.0, 0.0, 0.0)))
+    if wall_layers:
+        ngmesh, _, _ = curved_with_wall_layers(ngmesh, ("sphere",), FLUID, thicknesses, (0.0, 0.0, 0.0),
+                                               scenario.mesh.si("wall_layer_radius_mm"), scenario.mesh.geometry_order)
     mesh = ng.Mesh(ngmesh)
     refine_walls(mesh, scenario, (0.0, 0.0, 0.0), walls=("sphere",), fluid=FLUID)
     mesh.Curve(scenario.mesh.geometry_order)

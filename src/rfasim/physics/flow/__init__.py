@@ -38,10 +38,12 @@ from rfasim.physics.flow.irrigation import (
 )
 from rfasim.physics.flow.benchmark import SCHAEFER_TUREK_2D1, schaefer_turek_2d1
 from rfasim.physics.flow.advecting import AdvectingVelocity
+from rfasim.physics.flow.block_solver import MomentumSolveError
 
 __all__ = [
     "FLUID", "NO_SLIP", "FlowField", "FlowSolverSettings", "StabilisedNavierStokes", "sparse_factorisation",
     "transient_linear_solver", "DivergenceFreeProjection", "divergence_free_projection", "IrrigationFlow",
     "catheter_reynolds", "flux_diagnostics", "inlet_normal_speed", "inlet_speed_space", "irrigation_profile",
     "relative_l2_difference", "solve_flow", "tip_ball", "SCHAEFER_TUREK_2D1", "schaefer_turek_2d1", "AdvectingVelocity",
+    "MomentumSolveError",
 ]
