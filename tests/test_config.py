@@ -475,3 +475,13 @@ def test_the_profiles_offset_the_forward_rate_by_the_calibrated_value_or_not_at_
     assert config.profile("literature").forward_offset_c == 0.0
     assert config.calibration_targets() == {"depth_mm": 4.86, "width_mm": 7.26, "volume_mm3": 130.6}  # paper Table 2
     assert "calibrated_forward_offset_c" in config_error(overrides={"cell_death": {"calibrated_forward_offset_c": 25.0}})
+
+
+def test_wall_layers_take_the_factorisation_flow_solver():
+    """The block preconditioner does not converge on the thin layer elements: "auto" picks the
+    factorisation with layers, and "block" with layers is refused in one line."""
+    assert build_scenario().flow.linear_solver_for(0) == "block"
+    layered = build_scenario(overrides={"mesh": {"wall_layer_count": 4}})
+    assert layered.flow.linear_solver_for(layered.mesh.wall_layer_count) == "factorization"
+    with pytest.raises(ConfigError, match="mesh.wall_layer_count > 0 needs flow.linear_solver"):
+        build_scenario(overrides={"mesh": {"wall_layer_count": 4}, "flow": {"linear_solver": "block"}})

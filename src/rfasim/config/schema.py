@@ -229,11 +229,19 @@ class FlowConfig(Section):
         "transient_mean", "transient_mean: mean of implicit-Euler steps (no steady state exists at Re ≈ 570); "
         "steady: Picard iterations (docs/flow.md, 'Steady or transient')"
     )
-    linear_solver: Literal["factorization", "block"] = option(
-        "block", "the transient steps' linear solver: block: flexible GMRes with a block preconditioner (Gauss-Seidel, "
+    linear_solver: Literal["auto", "factorization", "block"] = option(
+        "auto", "the transient steps' linear solver: block: flexible GMRes with a block preconditioner (Gauss-Seidel, "
         "AMG) rebuilt every step, memory and time ~linear in the dofs; factorization: GMRes preconditioned by a reused "
-        "sparse factorisation (19.6 GB at the fine mesh); both stop at the same residual (docs/flow.md, 'Linear solvers')"
+        "sparse factorisation (19.6 GB at the fine mesh); both stop at the same residual (docs/flow.md, 'Linear solvers'); "
+        "auto: block, or factorization with mesh.wall_layer_count > 0 (the block preconditioner does not converge on "
+        "the thin layer elements)"
     )
+
+    def linear_solver_for(self, wall_layers: int) -> str:
+        """The transient steps' linear solver that ``linear_solver`` means with ``wall_layers`` layers."""
+        if self.linear_solver == "auto":
+            return "factorization" if wall_layers else "block"
+        return self.linear_solver
     time_step_s: float = quantity(2e-3, "s", "choose (window study, docs/flow.md)", "time step of the transient flow", gt=0)
     steps: int = option(40, "transient steps of the first irrigation phase (development + averaging)")
     average_steps: int = option(20, "the last this many steps are averaged")
@@ -667,6 +675,15 @@ class Scenario(Section):
     def _indentation_fits(self) -> "Scenario":
         if self.placement.indentation_mm >= self.domain.tissue_thickness_mm:
             raise ValueError("placement.indentation_mm must be smaller than the tissue thickness")
+        return self
+
+    @model_validator(mode="after")
+    def _layers_with_a_flow_solver_that_converges_on_them(self) -> "Scenario":
+        if self.mesh.wall_layer_count and self.flow.model == "navier_stokes" and self.flow.linear_solver == "block":
+            raise ValueError(
+                "mesh.wall_layer_count > 0 needs flow.linear_solver = \"factorization\" or \"auto\": the block "
+                "preconditioner's FGMRes does not converge on the thin layer elements (docs/flow.md)"
+            )
         return self
 
     @model_validator(mode="after")
