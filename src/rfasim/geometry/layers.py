@@ -17,7 +17,10 @@ they do not depend on how the CAD faces meet:
    ``radius_full`` of the tip centre, falls linearly to 0 at 1.5 × ``radius_full``, is 0 where the
    wall meets another boundary of the blood or bends sharply (c_v < ``MIN_COSINE``), and is halved
    at the vertices of any blood tetrahedron that would keep less than ``MIN_KEPT_VOLUME`` of its
-   volume (a slit, the wedge between tissue and catheter), until none does.
+   volume (a slit, the wedge between tissue and catheter) or layer tetrahedron that would invert,
+   until none does. The blood vertices off the walls within PUSH_DEPTH stack heights of a wall
+   move with the stack of their nearest wall vertex, fading linearly with distance, so that the
+   elements the stacks push aside are squeezed over that depth, not only in their first layer.
 2. **Insertion.** The blood tetrahedra are reconnected to the top of the stacks; between the wall
    and the top, one prism per wall triangle and layer, split into three tetrahedra by the order of
    the wall vertices' numbers (the same diagonal on a face shared by two prisms, so the mesh stays
@@ -35,9 +38,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from netgen.meshing import IdentificationType, PointId
+from scipy.spatial import cKDTree
 
 #: blood tetrahedra keep at least this fraction of their volume when the stacks push them aside
 MIN_KEPT_VOLUME = 0.3
+#: the blood vertices within this many stack heights of a wall are pushed aside with it (fading out)
+PUSH_DEPTH = 4.0
 #: no layer at a wall vertex whose triangles' normals deviate from its growth direction by more (cos)
 MIN_COSINE = 0.2
 #: the stack height's stretch at wedges and edges is capped at 1/STRETCH_FLOOR
@@ -102,6 +108,7 @@ class _Walls:
     inside: np.ndarray  # (ne,) bool: the element is in the domain
     wall: np.ndarray  # (m, 3) wall triangles, each with its vertices in increasing number
     elsewhere: np.ndarray  # (k, 3) the domain's other boundary triangles
+    on_boundary: np.ndarray  # (nv,) bool: the vertex lies on a boundary or interface
 
 
 def _walls(ngmesh, walls, domain: str) -> _Walls:
@@ -115,8 +122,10 @@ def _walls(ngmesh, walls, domain: str) -> _Walls:
     descriptor = surface["index"].astype(np.int64) - 1
     borders = np.array([fd.domin == number or fd.domout == number for fd in ngmesh.FaceDescriptors()])
     named = np.array([fd.bcname in walls for fd in ngmesh.FaceDescriptors()])
+    on_boundary = np.zeros(len(ngmesh.Points()), dtype=bool)
+    on_boundary[triangles.ravel()] = True
     return _Walls(number, volume["index"] == number, np.sort(triangles[(borders & named)[descriptor]], axis=1),
-                  triangles[(borders & ~named)[descriptor]])
+                  triangles[(borders & ~named)[descriptor]], on_boundary)
 
 
 @dataclass(frozen=True)
@@ -125,6 +134,7 @@ class _Stacks:
     tetrahedra as (wall vertex, level) pairs with the sign their volume must have."""
 
     shift: np.ndarray  # (nv, 3) [m]
+    push: np.ndarray  # (nv, 3) [m]: how far each blood vertex off the walls is pushed aside
     scale: np.ndarray  # (nv,)
     vertex: np.ndarray  # (P, 4) wall vertices of the layer tetrahedra
     level: np.ndarray  # (P, 4) their levels, 0 (the wall) … layers
@@ -170,11 +180,20 @@ def _stack_geometry(points: np.ndarray, fluid: np.ndarray, walls: _Walls, thickn
     scale[excluded] = 0.0
     scale[scale < MIN_SCALE] = 0.0
     reach = sum(thicknesses) / np.maximum(cosine, STRETCH_FLOOR)
+    # the blood vertices off the walls move with their nearest wall vertex's stack, less with distance
+    free = np.zeros(count, dtype=bool)
+    free[fluid.ravel()] = True
+    free &= ~walls.on_boundary
+    wall_vertices = np.flatnonzero(on_wall)
+    distance_to_wall, nearest = cKDTree(points[wall_vertices]).query(points[free])
+    weight = np.clip(1 - distance_to_wall / (PUSH_DEPTH * sum(thicknesses)), 0.0, 1.0)
     before = signed_volumes(points, fluid)
     for _ in range(MAX_THINNING):
         shift = (reach * scale)[:, None] * growth
+        push = np.zeros((count, 3))
+        push[free] = weight[:, None] * shift[wall_vertices[nearest]]
         squeezed = np.zeros(count, dtype=bool)
-        squeezed[fluid[signed_volumes(points + shift, fluid) / before < MIN_KEPT_VOLUME].ravel()] = True
+        squeezed[fluid[signed_volumes(points + shift + push, fluid) / before < MIN_KEPT_VOLUME].ravel()] = True
         # the layer tetrahedra that do not collapse (an unstacked vertex is the same point at every level)
         distinct = np.where(scale[vertex] > 0, vertex * (layers + 1) + level, vertex * (layers + 1))
         distinct.sort(axis=1)
@@ -185,7 +204,7 @@ def _stack_geometry(points: np.ndarray, fluid: np.ndarray, walls: _Walls, thickn
         squeezed[vertex[kept & (volumes * sign <= 0)].ravel()] = True
         squeezed &= scale > 0
         if not squeezed.any():
-            return _Stacks(shift, scale, vertex[kept], level[kept], sign[kept])
+            return _Stacks(shift, push, scale, vertex[kept], level[kept], sign[kept])
         scale[squeezed] = np.where(scale[squeezed] * 0.5 < MIN_SCALE, 0.0, scale[squeezed] * 0.5)
     raise RuntimeError("wall layers: the stacks could not be thinned enough to keep every element valid")
 
@@ -215,7 +234,10 @@ def insert_wall_layers(ngmesh, walls: set[str] | tuple[str, ...], domain: str, t
     flipped = stacks.sign != orientation
     layer[flipped] = layer[flipped][:, [1, 0, 2, 3]]
 
-    every = np.concatenate([points, new_points])
+    pushed = points + stacks.push
+    for point, (x, y, z) in zip(ngmesh.Points(), pushed):
+        point[0], point[1], point[2] = x, y, z
+    every = np.concatenate([pushed, new_points])
     reconnected = numbering[:, -1][fluid]
     smallest = float(np.min(signed_volumes(every, reconnected) / signed_volumes(points, fluid))) if len(fluid) else 1.0
     ngmesh.AddPoints(new_points)
