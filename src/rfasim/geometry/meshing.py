@@ -134,9 +134,8 @@ def generate_mesh(scenario: Scenario, surface_z: float = 0.0) -> MeshedDomain:
     ``surface_z`` [m], see domain.layers), and thin element layers on the blood side of the
     walls the blood washes near the tip (:func:`wall_layer_thicknesses`, rfasim.geometry.layers:
     prisms split into tetrahedra, so that every stage sees a tetrahedral mesh). With
-    ``RFASIM_MESH_CACHE`` set, a
-    domain meshed before is loaded instead (:func:`cached_mesh_path`): the same vertices and
-    elements, curved again from the same shape."""
+    ``RFASIM_MESH_CACHE`` set, a domain meshed before is loaded instead (:func:`cached_mesh_path`):
+    the same vertices and elements, curved again from the same shape."""
     resolution = resolution_of(scenario)
     mm = 1e-3
 

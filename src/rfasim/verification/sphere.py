@@ -80,6 +80,8 @@ WALL_EXCESS_K = 10.0
 STEADY_STEPS = 5
 STEADY_STEP_S = 1e6
 FLUID = "fluid"
+
+
 def whitaker_nusselt(reynolds: float, prandtl: float) -> float:
     """Whitaker's mean Nusselt number of a sphere, constant properties."""
     return WHITAKER_CONDUCTION + (WHITAKER_A * reynolds**0.5 + WHITAKER_B * reynolds ** (2 / 3)) * prandtl**WHITAKER_PRANDTL_EXPONENT
