@@ -29,7 +29,10 @@ Construction (docs/contact.md, "Deformed configuration"):
    Where the discrete harmonic extension squeezes a tetrahedron below the blood film's ratio
    (J < BLOOD_FILM, a thin wedge spanned by one layer of interior vertices), a local max–min
    smoothing moves those vertices (:func:`raise_smallest_jacobians`).
-   Every tetrahedron's Jacobian 1 + ∂d/∂z must stay above ``MIN_JACOBIAN``.
+   Every tetrahedron's Jacobian 1 + ∂d/∂z must stay above ``MIN_JACOBIAN``. The wall layers
+   (``mesh.wall_layer_count``, rfasim.geometry.layers) are inserted into the moved mesh, so that
+   they follow the deformed tissue surface, and the mesh is curved again with the tissue surface
+   straight.
 4. **Reference coordinates.** For each tissue vertex at x (lab frame) the reference point X
    solves X + u(X) = x; fixed-point iteration X ← x − u(X) (|∇u| < 1), to ``INVERSE_TOLERANCE``.
 

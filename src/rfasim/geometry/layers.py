@@ -29,13 +29,16 @@ they do not depend on how the CAD faces meet:
 3. **Curving.** netgen's offset-point identifications (layer point → its wall vertex, every vertex
    of the layers' wall triangles → itself) make ``Mesh.Curve`` copy the wall's curvature to the layers' faces and edges, so the
    thin curved elements do not invert (without them, hundreds of layer elements at a 0.3 mm
-   electrode get negative Jacobians at geometry order 2).
+   electrode get negative Jacobians at geometry order 2). Where a curved element with a layer
+   point still inverts (in a thin wedge, next to a wall vertex without a stack), the layers are
+   inserted again without the stacks of its points (:func:`curved_with_wall_layers`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import ngsolve as ng
 import numpy as np
 from netgen.meshing import IdentificationType, PointId
 from scipy.spatial import cKDTree
@@ -268,8 +271,6 @@ def curved_with_wall_layers(ngmesh, walls, domain: str, thicknesses: list[float]
     next to a wall vertex without a stack in a wedge), the stacks of its layer points are left out
     and the layers inserted again, at most MAX_CURVING_ATTEMPTS times. Returns (ngmesh, mesh,
     report)."""
-    import ngsolve as ng
-
     count = len(ngmesh.Points())
     excluded = np.zeros(0, dtype=np.int64)
     for _ in range(MAX_CURVING_ATTEMPTS):
