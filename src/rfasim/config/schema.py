@@ -236,12 +236,6 @@ class FlowConfig(Section):
         "auto: block, or factorization with mesh.wall_layer_count > 0 (the block preconditioner does not converge on "
         "the thin layer elements)"
     )
-
-    def linear_solver_for(self, wall_layers: int) -> str:
-        """The transient steps' linear solver that ``linear_solver`` means with ``wall_layers`` layers."""
-        if self.linear_solver == "auto":
-            return "factorization" if wall_layers else "block"
-        return self.linear_solver
     time_step_s: float = quantity(2e-3, "s", "choose (window study, docs/flow.md)", "time step of the transient flow", gt=0)
     steps: int = option(40, "transient steps of the first irrigation phase (development + averaging)")
     average_steps: int = option(20, "the last this many steps are averaged")
@@ -254,6 +248,12 @@ class FlowConfig(Section):
             if not 1 <= average <= steps:
                 raise ValueError("flow.average_steps (phase_average_steps) must lie between 1 and steps (phase_steps)")
         return self
+
+    def linear_solver_for(self, wall_layers: int) -> str:
+        """The transient steps' linear solver that ``linear_solver`` means with ``wall_layers`` layers."""
+        if self.linear_solver == "auto":
+            return "factorization" if wall_layers else "block"
+        return self.linear_solver
 
 
 class MechanicsConfig(Section):

@@ -69,13 +69,17 @@ class LayerReport:
     grown: int  # of them with a stack
     thinned: int  # of those with less than the full height (taper, wedges)
     tetrahedra: int  # layer tetrahedra added
-    smallest_kept_volume: float  # the smallest fraction of its volume a pushed blood tetrahedron kept
+
+
+def corner_volumes(corners: np.ndarray) -> np.ndarray:
+    """(b − a) × (c − a) · (d − a) / 6 of each tetrahedron with corners (…, 4, 3) = (a, b, c, d) [m³]."""
+    a, b, c, d = (corners[..., i, :] for i in range(4))
+    return np.einsum("...j,...j->...", np.cross(b - a, c - a), d - a) / 6
 
 
 def signed_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
-    """(b − a) × (c − a) · (d − a) / 6 of each tetrahedron (a, b, c, d) [m³]."""
-    a, b, c, d = (points[tets[..., i]] for i in range(4))
-    return np.einsum("...j,...j->...", np.cross(b - a, c - a), d - a) / 6
+    """:func:`corner_volumes` of the tetrahedra ``tets`` (…, 4) of the vertices ``points`` [m³]."""
+    return corner_volumes(points[tets])
 
 
 #: the three tetrahedra of the prism over a wall triangle (o0, o1, o2 in increasing number) between
@@ -201,9 +205,7 @@ def _stack_geometry(points: np.ndarray, fluid: np.ndarray, walls: _Walls, thickn
         distinct = np.where(scale[vertex] > 0, vertex * (layers + 1) + level, vertex * (layers + 1))
         distinct.sort(axis=1)
         kept = (np.diff(distinct, axis=1) > 0).all(axis=1)
-        positions = points[vertex] + fractions[level][..., None] * shift[vertex]
-        volumes = np.einsum("...j,...j->...", np.cross(positions[:, 1] - positions[:, 0], positions[:, 2] - positions[:, 0]),
-                            positions[:, 3] - positions[:, 0])
+        volumes = corner_volumes(points[vertex] + fractions[level][..., None] * shift[vertex])
         squeezed[vertex[kept & (volumes * sign <= 0)].ravel()] = True
         squeezed &= scale > 0
         if not squeezed.any():
@@ -237,12 +239,9 @@ def insert_wall_layers(ngmesh, walls: set[str] | tuple[str, ...], domain: str, t
     flipped = stacks.sign != orientation
     layer[flipped] = layer[flipped][:, [1, 0, 2, 3]]
 
-    pushed = points + stacks.push
-    for point, (x, y, z) in zip(ngmesh.Points(), pushed):
+    for point, (x, y, z) in zip(ngmesh.Points(), points + stacks.push):
         point[0], point[1], point[2] = x, y, z
-    every = np.concatenate([pushed, new_points])
     reconnected = numbering[:, -1][fluid]
-    smallest = float(np.min(signed_volumes(every, reconnected) / signed_volumes(points, fluid))) if len(fluid) else 1.0
     ngmesh.AddPoints(new_points)
     nodes = volume["nodes"]
     nodes[np.flatnonzero(found.inside)] = (reconnected + 1).astype(nodes.dtype)
@@ -260,7 +259,7 @@ def insert_wall_layers(ngmesh, walls: set[str] | tuple[str, ...], domain: str, t
                                           IdentificationType.OFFSET_POINT)
     thinned = int(np.count_nonzero((stacks.scale > 0) & (stacks.scale < 1)))
     on_wall = np.unique(found.wall)
-    return LayerReport(len(on_wall), len(grown), thinned, len(layer), smallest), np.tile(grown, len(thicknesses))
+    return LayerReport(len(on_wall), len(grown), thinned, len(layer)), np.tile(grown, len(thicknesses))
 
 
 def curved_with_wall_layers(ngmesh, walls, domain: str, thicknesses: list[float], tip: tuple[float, float, float],
