@@ -150,11 +150,19 @@ def test_wall_layers_are_thin_tetrahedra_in_the_blood_that_keep_every_area_and_v
     assert len(far) == 0
 
 
+def inverted_elements(mesh: ng.Mesh) -> int:
+    """Elements of the curved mesh with a Jacobian ≤ 0 at an integration point."""
+    determinant = ng.Det(ng.specialcf.JacobianMatrix(3))
+    return int((ng.Integrate(ng.IfPos(-determinant, 1.0, 0.0), mesh, element_wise=True).NumPy() > 0).sum())
+
+
 @pytest.mark.parametrize("angle", [60.0])
-def test_wall_layers_mesh_at_tilt_and_keep_the_catheters_parts(angle):
+def test_wall_layers_mesh_at_tilt_and_keep_the_catheters_parts(angle, mesh_at):
     # netgen's own boundary layers failed to mesh from ~20° tilt (docs/calibration.md)
     from rfasim.geometry.meshing import generate_mesh
     mesh = generate_mesh(scenario(mesh={"resolution": "coarse", "wall_layer_count": 4}, placement={"angle_deg": angle})).mesh
+    # the layers invert no curved element the unlayered mesh has not (the stacks next to one are left out)
+    assert inverted_elements(mesh) <= inverted_elements(mesh_at(angle, "downstream"))
     for name in (names.ELECTRODE_TOP, names.IRRIGATION_INLET, names.PORE_OUTLET, names.THERMISTOR_SURFACE):
         assert area(mesh, name) == pytest.approx(TILT_INVARIANT_AREAS[name], rel=0.01), name
     for name in (names.ELECTRODE, names.IRRIGATION, names.THERMISTOR, names.BOARD):

@@ -30,8 +30,9 @@ they do not depend on how the CAD faces meet:
    of the layers' wall triangles → itself) make ``Mesh.Curve`` copy the wall's curvature to the layers' faces and edges, so the
    thin curved elements do not invert (without them, hundreds of layer elements at a 0.3 mm
    electrode get negative Jacobians at geometry order 2). Where a curved element with a layer
-   point still inverts (in a thin wedge, next to a wall vertex without a stack), the layers are
-   inserted again without the stacks of its points (:func:`curved_with_wall_layers`).
+   point or a pushed vertex still inverts (in a thin wedge, next to a wall vertex without a
+   stack, or pushed against a curved wall), the layers are inserted again without the stacks
+   that made or moved its points (:func:`curved_with_wall_layers`).
 """
 
 from __future__ import annotations
@@ -142,6 +143,7 @@ class _Stacks:
 
     shift: np.ndarray  # (nv, 3) [m]
     push: np.ndarray  # (nv, 3) [m]: how far each blood vertex off the walls is pushed aside
+    pusher: np.ndarray  # (nv,): the wall vertex whose stack pushes it, −1 where none does
     scale: np.ndarray  # (nv,)
     vertex: np.ndarray  # (P, 4) wall vertices of the layer tetrahedra
     level: np.ndarray  # (P, 4) their levels, 0 (the wall) … layers
@@ -194,11 +196,13 @@ def _stack_geometry(points: np.ndarray, fluid: np.ndarray, walls: _Walls, thickn
     wall_vertices = np.flatnonzero(on_wall)
     distance_to_wall, nearest = cKDTree(points[wall_vertices]).query(points[free])
     weight = np.clip(1 - distance_to_wall / (PUSH_DEPTH * sum(thicknesses)), 0.0, 1.0)
+    nearest_wall = np.full(count, -1)
+    nearest_wall[free] = wall_vertices[nearest]
     before = signed_volumes(points, fluid)
     for _ in range(MAX_THINNING):
         shift = (reach * scale)[:, None] * growth
         push = np.zeros((count, 3))
-        push[free] = weight[:, None] * shift[wall_vertices[nearest]]
+        push[free] = weight[:, None] * shift[nearest_wall[free]]
         squeezed = np.zeros(count, dtype=bool)
         squeezed[fluid[signed_volumes(points + shift + push, fluid) / before < MIN_KEPT_VOLUME].ravel()] = True
         # the layer tetrahedra that do not collapse (an unstacked vertex is the same point at every level)
@@ -209,7 +213,8 @@ def _stack_geometry(points: np.ndarray, fluid: np.ndarray, walls: _Walls, thickn
         squeezed[vertex[kept & (volumes * sign <= 0)].ravel()] = True
         squeezed &= scale > 0
         if not squeezed.any():
-            return _Stacks(shift, push, scale, vertex[kept], level[kept], sign[kept])
+            pusher = np.where(np.any(push != 0, axis=1), nearest_wall, -1)
+            return _Stacks(shift, push, pusher, scale, vertex[kept], level[kept], sign[kept])
         scale[squeezed] = np.where(scale[squeezed] * 0.5 < MIN_SCALE, 0.0, scale[squeezed] * 0.5)
     raise RuntimeError("wall layers: the stacks could not be thinned enough to keep every element valid")
 
@@ -219,8 +224,8 @@ def insert_wall_layers(ngmesh, walls: set[str] | tuple[str, ...], domain: str, t
                        excluded: np.ndarray | None = None) -> tuple[LayerReport, np.ndarray]:
     """Insert ``thicknesses`` [m] (wall first) of element layers into ``domain`` at the faces named
     ``walls`` of the straight netgen mesh ``ngmesh`` (module doc), with no stack at the wall
-    vertices ``excluded`` (0-based numbers); call before ``Mesh.Curve``. Also returns the wall
-    vertex each new point was grown from (by point number − the old point count)."""
+    vertices ``excluded`` (0-based numbers); call before ``Mesh.Curve``. Also returns, for every
+    point of the new mesh, the wall vertex whose stack made or moved it (−1: none)."""
     points = np.array(ngmesh.Coordinates(), dtype=float)
     count = len(points)
     volume = ngmesh.Elements3D().NumPy()
@@ -259,29 +264,28 @@ def insert_wall_layers(ngmesh, walls: set[str] | tuple[str, ...], domain: str, t
                                           IdentificationType.OFFSET_POINT)
     thinned = int(np.count_nonzero((stacks.scale > 0) & (stacks.scale < 1)))
     on_wall = np.unique(found.wall)
-    return LayerReport(len(on_wall), len(grown), thinned, len(layer)), np.tile(grown, len(thicknesses))
+    return LayerReport(len(on_wall), len(grown), thinned, len(layer)), np.concatenate([stacks.pusher, np.tile(grown, len(thicknesses))])
 
 
 def curved_with_wall_layers(ngmesh, walls, domain: str, thicknesses: list[float], tip: tuple[float, float, float],
                             radius_full: float, order: int):
     """A copy of ``ngmesh`` with :func:`insert_wall_layers`, and its NGSolve mesh curved to
-    ``order``. Where a curved element with a layer point inverts (a Jacobian ≤ 0 at an
-    integration point: the wall's curvature copied to a face of an element too thin for it,
-    next to a wall vertex without a stack in a wedge), the stacks of its layer points are left out
-    and the layers inserted again, at most MAX_CURVING_ATTEMPTS times. Returns (ngmesh, mesh,
-    report)."""
-    count = len(ngmesh.Points())
+    ``order``. Where a curved element with a layer point or a pushed vertex inverts (a Jacobian
+    ≤ 0 at an integration point: the wall's curvature copied to a face of an element too thin for
+    it, next to a wall vertex without a stack in a wedge, or an element pushed against a curved
+    wall), the stacks that made or moved its points are left out and the layers inserted again,
+    at most MAX_CURVING_ATTEMPTS times. Returns (ngmesh, mesh, report)."""
     excluded = np.zeros(0, dtype=np.int64)
     for _ in range(MAX_CURVING_ATTEMPTS):
         trial = ngmesh.Copy()
-        report, grown_from = insert_wall_layers(trial, walls, domain, thicknesses, tip, radius_full, excluded)
+        report, source = insert_wall_layers(trial, walls, domain, thicknesses, tip, radius_full, excluded)
         mesh = ng.Mesh(trial)
         mesh.Curve(order)
         determinant = ng.Det(ng.specialcf.JacobianMatrix(3))
         inverted = np.flatnonzero(ng.Integrate(ng.IfPos(-determinant, 1.0, 0.0), mesh, element_wise=True).NumPy() > 0)
-        tets = trial.Elements3D().NumPy()["nodes"][inverted].astype(np.int64).ravel() - 1
-        layered = tets[tets >= count]
-        if not len(layered):
+        culprits = source[trial.Elements3D().NumPy()["nodes"][inverted].astype(np.int64).ravel() - 1]
+        culprits = culprits[culprits >= 0]
+        if not len(culprits):
             return trial, mesh, report
-        excluded = np.union1d(excluded, grown_from[layered - count])
+        excluded = np.union1d(excluded, culprits)
     raise RuntimeError(f"wall layers: curved elements still invert after {MAX_CURVING_ATTEMPTS} attempts")
