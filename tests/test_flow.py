@@ -10,6 +10,7 @@ import pytest
 
 from rfasim.physics.flow import (
     SCHAEFER_TUREK_2D1,
+    DivergenceFreeProjection,
     FlowSolverSettings,
     IrrigationFlow,
     StabilisedNavierStokes,
@@ -171,22 +172,56 @@ def test_vectorised_assembly_equals_the_symbolic_forms_on_affine_elements():
     assert np.linalg.norm(r - s) < 1e-12 * np.linalg.norm(s)
 
 
-def test_hybrid_projection_equals_the_mixed_one():
-    """Hybridised RT0 projection (condensed, sparse Cholesky) = the RT0/P0 saddle point."""
+def _box_projection_problem():
+    """The box, the fluxes of a parabolic inflow and a velocity to project."""
     mesh = _box()
     flux_space = ng.HDiv(mesh, order=0, RT=True, definedon="blood")
     inflow = ng.GridFunction(flux_space)
     inflow.Set(ng.CF((ng.y * (1 - ng.y) * ng.z * (1 - ng.z), 0, 0)), ng.BND, definedon=mesh.Boundaries("inlet"))
     fluxes = {d: inflow.vec[d] for el in mesh.Elements(ng.BND) if el.mat == "inlet"
               for d in flux_space.GetDofNrs(el.faces[0])}
-    velocity = ng.CF((1 + ng.y, ng.z * ng.x, ng.sin(3 * ng.x)))
-    fields = {m: divergence_free_projection(mesh, velocity, fluxes, "wall", definedon="blood", method=m)
+    return mesh, fluxes, ng.CF((1 + ng.y, ng.z * ng.x, ng.sin(3 * ng.x)))
+
+
+def test_hybrid_projection_equals_the_mixed_one():
+    """Hybridised RT0 projection (condensed, sparse Cholesky) = the RT0/P0 saddle point."""
+    mesh, fluxes, velocity = _box_projection_problem()
+    flux_space = ng.HDiv(mesh, order=0, RT=True, definedon="blood")
+    inflow = ng.GridFunction(flux_space)
+    for dof, value in fluxes.items():
+        inflow.vec[dof] = value
+    timings = {}
+    fields = {m: divergence_free_projection(mesh, velocity, fluxes, "wall", definedon="blood", method=m, timings=timings)
               for m in ("mixed", "hybrid")}
+    assert timings["projection_fallback_to_mixed"] == 0.0
     a, b = (fields[m].vec.FV().NumPy() for m in ("hybrid", "mixed"))
     assert np.linalg.norm(a - b) < 1e-10 * np.linalg.norm(b)
     n = ng.specialcf.normal(3)
     out = ng.Integrate(fields["hybrid"] * n, mesh, definedon=mesh.Boundaries("outlet"))
     assert out == pytest.approx(ng.Integrate(inflow * n, mesh, definedon=mesh.Boundaries("inlet")) * -1, rel=1e-10)
+
+
+def test_a_hybrid_projection_that_loses_mass_is_redone_mixed(monkeypatch):
+    """Where the hybrid field leaves an element with a net outflux (as a curved element inverted
+    at its face points makes it: docs/flow.md), the projection is the saddle point's, and stays
+    so for the later calls."""
+    mesh, fluxes, velocity = _box_projection_problem()
+    mixed = divergence_free_projection(mesh, velocity, fluxes, "wall", definedon="blood", method="mixed")
+    projection = DivergenceFreeProjection(mesh, "wall", definedon="blood", method="hybrid")
+    solve = projection._hybrid
+
+    def leaking(*args):
+        assembled = solve(*args)
+        values = np.abs(args[-1].vec.FV().NumPy())
+        values[list(fluxes)] = 0
+        args[-1].vec[int(np.argmax(values))] *= 1 + 1e-6  # the largest flux not prescribed
+        return assembled
+
+    monkeypatch.setattr(projection, "_hybrid", leaking)
+    for _ in range(2):
+        field = projection(velocity, fluxes)
+        assert projection.fallback and projection.method == "mixed"
+        assert np.linalg.norm(field.vec.FV().NumPy() - mixed.vec.FV().NumPy()) < 1e-12 * np.linalg.norm(mixed.vec.FV().NumPy())
 
 
 def test_averaging_a_steady_flow_returns_it():

@@ -9,6 +9,10 @@ import numpy as np
 
 from rfasim.physics.flow.settings import FLUID
 
+#: largest element net outflux, relative to the total prescribed flux, that the hybrid solve may
+#: leave (round-off: ~1e-16; the defect it guards against: ~1e-5, docs/flow.md)
+CONSERVATION_TOLERANCE = 1e-10
+
 
 class DivergenceFreeProjection:
     """L2 projection onto the divergence-free RT0 fields on ``definedon`` with given face fluxes
@@ -19,7 +23,9 @@ class DivergenceFreeProjection:
     ``method="mixed"``: the RT0/P0 saddle point, UMFPACK. ``"hybrid"`` (same solution): broken RT0
     and P0 per element, normal continuity by a face multiplier (the pressure trace λ); the
     element unknowns are condensed and the face system, symmetric and definite, is factorised
-    by sparse Cholesky, about 20× faster (docs/flow.md). The matrix and its factorisation depend
+    by sparse Cholesky, about 20× faster (docs/flow.md). Its result is checked: where a curved
+    element inverted at face integration points breaks its conservation, the projection is the
+    saddle point's from then on (``fallback``). The matrix and its factorisation depend
     only on which faces carry a prescribed flux, so they are built once and reused by every
     projection with the same prescribed faces (the irrigation phases)."""
 
@@ -30,84 +36,116 @@ class DivergenceFreeProjection:
         self.flux_space = ng.HDiv(mesh, order=0, RT=True, dirichlet=wall, definedon=definedon)
         self._prescribed_faces: frozenset[int] | None = None
         self._inverse = None
+        self.fallback = False  # whether the hybrid solve failed its conservation check
 
     def __call__(self, velocity: ng.CoefficientFunction, normal_flux_dofs: dict[int, float],
                  timings: dict | None = None) -> ng.GridFunction:
         start = time.perf_counter()
-        mesh, definedon = self.mesh, self.definedon
         prescribed_faces = frozenset(normal_flux_dofs)
         refactor = prescribed_faces != self._prescribed_faces
         projected = ng.GridFunction(self.flux_space, "velocity")
+        if self.method == "hybrid":
+            assembled = self._hybrid(velocity, normal_flux_dofs, refactor, projected)
+            if not self._conserving(projected, normal_flux_dofs):
+                # a curved element inverted at face integration points (a sliver at a curved
+                # wall) makes its broken face fluxes disagree with its neighbours': the saddle
+                # point's shared face dofs cannot (docs/flow.md)
+                self.method, self.fallback = "mixed", True
+                refactor = True
         if self.method == "mixed":
-            if refactor:
-                space = self.flux_space * ng.L2(mesh, order=0, definedon=definedon)
-                (u, phi), (v, psi) = space.TnT()
-                form = ng.BilinearForm(space)
-                form += (u * v + phi * ng.div(v) + psi * ng.div(u)) * ng.dx
-                self._space, self._form = space, form.Assemble()
-                free = space.FreeDofs()
-                for dof in normal_flux_dofs:
-                    free[dof] = False
-                self._free = free
-            space, form = self._space, self._form
-            v = space.TestFunction()[0]
-            rhs = ng.LinearForm(space)
-            rhs += velocity * v * ng.dx
-            rhs.Assemble()
-            solution = ng.GridFunction(space)
-            for dof, value in normal_flux_dofs.items():
-                solution.vec[dof] = value
-            r = rhs.vec.CreateVector()
-            r.data = rhs.vec - form.mat * solution.vec
-            assembled = time.perf_counter()
-            if refactor:
-                self._inverse = form.mat.Inverse(self._free, inverse="umfpack")
-            solution.vec.data += self._inverse * r
-            projected.vec.data = solution.components[0].vec
-        else:
-            if refactor:
-                broken = ng.Discontinuous(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
-                pressure = ng.L2(mesh, order=0, definedon=definedon)
-                trace = ng.FacetFESpace(mesh, order=0, definedon=definedon)
-                space = broken * pressure * trace
-                (u, phi, lam), (v, psi, mu) = space.TnT()
-                n = ng.specialcf.normal(mesh.dim)
-                form = ng.BilinearForm(space, condense=True)
-                form += (u * v + phi * ng.div(v) + psi * ng.div(u)) * ng.dx
-                form += (lam * (v * n) + mu * (u * n)) * ng.dx(element_boundary=True)
-                form.Assemble()
-                # λ = 0 (do-nothing) on the faces of the fluid's boundary that are neither wall nor prescribed
-                free = space.FreeDofs(True)
-                offset = broken.ndof + pressure.ndof
-                for d in np.flatnonzero(_do_nothing_facets(mesh, trace, self.wall, normal_flux_dofs, definedon)):
-                    free[offset + int(d)] = False
-                self._space, self._form, self._free, self._broken = space, form, free, broken
-            space, form = self._space, self._form
-            # prescribed fluxes as a conforming RT0 field (its normal trace is nonzero only on those faces)
-            prescribed = ng.GridFunction(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
-            for dof, value in normal_flux_dofs.items():
-                prescribed.vec[dof] = value
-            (v, _, mu) = space.TestFunction()
-            n = ng.specialcf.normal(mesh.dim)
-            rhs = ng.LinearForm(space)
-            rhs += velocity * v * ng.dx
-            rhs += (prescribed * n) * mu * ng.dx(element_boundary=True)
-            rhs.Assemble()
-            solution = ng.GridFunction(space)
-            r = rhs.vec
-            r.data += form.harmonic_extension_trans * r
-            assembled = time.perf_counter()
-            if refactor:
-                self._inverse = form.mat.Inverse(self._free, inverse="sparsecholesky")
-            solution.vec.data = self._inverse * r
-            solution.vec.data += form.harmonic_extension * solution.vec
-            solution.vec.data += form.inner_solve * r
-            projected.vec.data = ng.ConvertOperator(self._broken, self.flux_space) * solution.components[0].vec
+            assembled = self._mixed(velocity, normal_flux_dofs, refactor, projected)
         self._prescribed_faces = prescribed_faces
         if timings is not None:
             timings["projection_assembly_s"] = assembled - start
             timings["projection_solve_s"] = time.perf_counter() - assembled
+            timings["projection_fallback_to_mixed"] = float(self.fallback)
         return projected
+
+    def _mixed(self, velocity, normal_flux_dofs, refactor: bool, projected: ng.GridFunction) -> float:
+        """The RT0/P0 saddle point by UMFPACK into ``projected``; returns when assembly ended."""
+        if refactor:
+            space = self.flux_space * ng.L2(self.mesh, order=0, definedon=self.definedon)
+            (u, phi), (v, psi) = space.TnT()
+            form = ng.BilinearForm(space)
+            form += (u * v + phi * ng.div(v) + psi * ng.div(u)) * ng.dx
+            self._space, self._form = space, form.Assemble()
+            free = space.FreeDofs()
+            for dof in normal_flux_dofs:
+                free[dof] = False
+            self._free = free
+        space, form = self._space, self._form
+        v = space.TestFunction()[0]
+        rhs = ng.LinearForm(space)
+        rhs += velocity * v * ng.dx
+        rhs.Assemble()
+        solution = ng.GridFunction(space)
+        for dof, value in normal_flux_dofs.items():
+            solution.vec[dof] = value
+        r = rhs.vec.CreateVector()
+        r.data = rhs.vec - form.mat * solution.vec
+        assembled = time.perf_counter()
+        if refactor:
+            self._inverse = form.mat.Inverse(self._free, inverse="umfpack")
+        solution.vec.data += self._inverse * r
+        projected.vec.data = solution.components[0].vec
+        return assembled
+
+    def _hybrid(self, velocity, normal_flux_dofs, refactor: bool, projected: ng.GridFunction) -> float:
+        """The hybridised solve (class doc) into ``projected``; returns when assembly ended."""
+        mesh, definedon = self.mesh, self.definedon
+        if refactor:
+            broken = ng.Discontinuous(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
+            pressure = ng.L2(mesh, order=0, definedon=definedon)
+            trace = ng.FacetFESpace(mesh, order=0, definedon=definedon)
+            space = broken * pressure * trace
+            (u, phi, lam), (v, psi, mu) = space.TnT()
+            n = ng.specialcf.normal(mesh.dim)
+            form = ng.BilinearForm(space, condense=True)
+            form += (u * v + phi * ng.div(v) + psi * ng.div(u)) * ng.dx
+            form += (lam * (v * n) + mu * (u * n)) * ng.dx(element_boundary=True)
+            form.Assemble()
+            # λ = 0 (do-nothing) on the faces of the fluid's boundary that are neither wall nor prescribed
+            free = space.FreeDofs(True)
+            offset = broken.ndof + pressure.ndof
+            for d in np.flatnonzero(_do_nothing_facets(mesh, trace, self.wall, normal_flux_dofs, definedon)):
+                free[offset + int(d)] = False
+            self._space, self._form, self._free, self._broken = space, form, free, broken
+        space, form = self._space, self._form
+        # prescribed fluxes as a conforming RT0 field (its normal trace is nonzero only on those faces)
+        prescribed = self._prescribed_field(normal_flux_dofs)
+        (v, _, mu) = space.TestFunction()
+        n = ng.specialcf.normal(mesh.dim)
+        rhs = ng.LinearForm(space)
+        rhs += velocity * v * ng.dx
+        rhs += (prescribed * n) * mu * ng.dx(element_boundary=True)
+        rhs.Assemble()
+        solution = ng.GridFunction(space)
+        r = rhs.vec
+        r.data += form.harmonic_extension_trans * r
+        assembled = time.perf_counter()
+        if refactor:
+            self._inverse = form.mat.Inverse(self._free, inverse="sparsecholesky")
+        solution.vec.data = self._inverse * r
+        solution.vec.data += form.harmonic_extension * solution.vec
+        solution.vec.data += form.inner_solve * r
+        projected.vec.data = ng.ConvertOperator(self._broken, self.flux_space) * solution.components[0].vec
+        return assembled
+
+    def _prescribed_field(self, normal_flux_dofs) -> ng.GridFunction:
+        field = ng.GridFunction(ng.HDiv(self.mesh, order=0, RT=True, definedon=self.definedon))
+        for dof, value in normal_flux_dofs.items():
+            field.vec[dof] = value
+        return field
+
+    def _conserving(self, projected: ng.GridFunction, normal_flux_dofs) -> bool:
+        """Whether every element's net outflux ∫_T div w is below CONSERVATION_TOLERANCE times
+        the total prescribed flux Σ_F |∫_F w·n|."""
+        n = ng.specialcf.normal(self.mesh.dim)
+        region = self.mesh.Materials(self.definedon)
+        prescribed = self._prescribed_field(normal_flux_dofs)
+        total = ng.Integrate(ng.sqrt((prescribed * n) ** 2) * ng.dx(element_boundary=True, definedon=region), self.mesh)
+        net = ng.Integrate(ng.div(projected) * ng.dx(definedon=region), self.mesh, element_wise=True)
+        return float(np.abs(net.NumPy()).max()) <= CONSERVATION_TOLERANCE * max(total, 1e-300)
 
 
 def divergence_free_projection(mesh: ng.Mesh, velocity: ng.CoefficientFunction, normal_flux_dofs: dict[int, float],
