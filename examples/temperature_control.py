@@ -29,8 +29,10 @@ import matplotlib.pyplot as plt
 
 import rfasim
 
+# still blood has no thermal boundary layer for the wall layers to resolve: none (on the coarse
+# mesh with them the loop overshoots the target by 1.25 K instead of < 1 K)
 scenario = rfasim.load_scenario(None, {
-    "mesh": {"resolution": RESOLUTION}, "placement": {"method": "prescribed"}, "flow": {"model": "still"},
+    "mesh": {"resolution": RESOLUTION, "wall_layer_count": 0}, "placement": {"method": "prescribed"}, "flow": {"model": "still"},
     "protocol": {"segments": [{"duration_s": DURATION_S, "mode": "temperature", "power_w": LIMIT_W,
                                "target_temperature_c": TARGET_C}],
                  "relaxation_s": 0.0, "time_step_rf_s": TIME_STEP_S, "generator_cutoffs": False},

@@ -183,3 +183,22 @@ def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_as
         # equal systems, each solved to the Krylov tolerance (fem.STEP_KRYLOV_TOLERANCE = 1e-9)
         assert abs(values[1] - values[0]).max() < 1e-8 * abs(values[0] - 37.0).max()
     assert abs(values[0] - 37.0).max() > 1.0  # the tissue heated: its coefficients changed between steps
+
+
+def test_the_shock_capturing_acts_only_in_its_region():
+    """shock_capturing_region = "irrigation": the crosswind diffusion vanishes in the blood and is
+    the unrestricted one's in the channel (thermal.shock_capturing_region = "channel")."""
+    from netgen.occ import Box, Glue, OCCGeometry, Pnt
+
+    blood, channel = Box(Pnt(0, 0, 0), Pnt(1, 1, 1)).mat("blood"), Box(Pnt(1, 0, 0), Pnt(2, 1, 1)).mat("irrigation")
+    mesh = ng.Mesh(OCCGeometry(Glue([blood, channel])).GenerateMesh(maxh=0.5))
+    rho_c, k = 4e6, 0.5  # cell Péclet ~10⁶ at 1 m/s: the switch is on
+    solvers = {region: HeatSolver(mesh, 1, "", lambda _: ng.CF(rho_c), lambda _: ng.CF(k), ng.CF((1.0, 0.5, 0.0)),
+                                  shock_capturing_region=region) for region in (None, "irrigation")}
+    diffusion = {}
+    for region, solver in solvers.items():
+        solver.lagged.Set(37 + 5 * ng.x * ng.y)
+        diffusion[region] = {part: ng.Integrate(solver._crosswind_diffusion(), mesh, definedon=mesh.Materials(part))
+                             for part in ("blood", "irrigation")}
+    assert diffusion[None]["blood"] > 0 and diffusion["irrigation"]["blood"] == 0
+    assert diffusion["irrigation"]["irrigation"] == pytest.approx(diffusion[None]["irrigation"], rel=1e-12)

@@ -201,7 +201,13 @@ class ThermalConfig(Section):
     saline_temperature_c: float = quantity(28.0, "degC", "paper §2.3 (ref. [4])", "temperature of the irrigation saline")
     shock_capturing: float = quantity(
         0.5, "1", "choose (no undershoot below the saline temperature, docs/flow.md)",
-        "β of the lagged shock-capturing diffusion of the advected heat", ge=0,
+        "β of the lagged shock-capturing diffusion of the advected heat, in thermal.shock_capturing_region", ge=0,
+    )
+    shock_capturing_region: Literal["channel", "fluid"] = option(
+        "channel", "where the shock capturing acts: the saline channel only (its undershoot below the saline "
+        "temperature is why it exists, docs/flow.md), or the blood as well. In the blood it adds +20 to +60 % to the "
+        "wall heat flux of the heated flat plate and sphere, which pass without it (docs/validation.md)",
+        source="docs/validation.md (flat_plate_nusselt, heated_sphere_nusselt)",
     )
     shock_capturing_length: Literal["isotropic", "gradient"] = option(
         "isotropic", "element length of the shock capturing: isotropic |det J|^(1/3), or gradient, the element's "
@@ -565,9 +571,9 @@ class MeshConfig(Section):
     element_order: int = option(1, "polynomial order of the potential and temperature elements")
     geometry_order: int = option(2, "order of the curved-element geometry approximation")
     wall_layer_count: int = option(
-        0, "element layers inserted at the walls the blood washes (tissue surface, electrode, shaft, pore outlets) "
+        4, "element layers inserted at the walls the blood washes (tissue surface, electrode, shaft, pore outlets) "
         "within mesh.wall_layer_radius_mm of the tip, rfasim.geometry.layers (0: none); 4 resolve the thermal "
-        "boundary layer of the heated flat plate and sphere (docs/validation.md)",
+        "boundary layer of the heated flat plate and sphere (docs/validation.md), none fails them by 0.15-5x",
         source="docs/validation.md",
     )
     wall_layer_first_mm: float = quantity(

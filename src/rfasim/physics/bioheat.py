@@ -112,6 +112,7 @@ class HeatSolver:
         shock_capturing: float = 0.5,
         shock_capturing_length: str = "isotropic",
         shock_capturing_form: str = "advective",
+        shock_capturing_region: str | None = None,
         advected_region: str | None = None,
         inflow: tuple[str, ng.CoefficientFunction, float] | None = None,
         constant_regions: tuple[str, ...] = (),
@@ -136,6 +137,9 @@ class HeatSolver:
         self.shock_capturing_length = shock_capturing_length
         #: its strength: "advective" ρc|w·∇Tⁿ|, or "residual" |Rⁿ| (see _crosswind_diffusion)
         self.shock_capturing_form = shock_capturing_form
+        #: the subdomains (a material pattern) where it acts (None: wherever heat is advected)
+        self._shock_capturing_indicator = None if shock_capturing_region is None else \
+            mesh.MaterialCF({shock_capturing_region: 1.0}, default=0.0)
         self._residual_form = (velocity is not None and stabilised and shock_capturing > 0
                                and shock_capturing_form == "residual")
         if self._residual_form:
@@ -236,7 +240,9 @@ class HeatSolver:
             residual = ng.sqrt((self._rho_c * (time_rate + w * gradient) - self._lagged_source) ** 2 + 1e-30)
             strength = ng.IfPos(residual - strength, strength, residual)
         h = ng.specialcf.mesh_size if self._gradient_length is None else self._gradient_length.field
-        return self.shock_capturing * switch * h * strength / norm
+        beta = self.shock_capturing if self._shock_capturing_indicator is None else \
+            self.shock_capturing * self._shock_capturing_indicator
+        return beta * switch * h * strength / norm
 
     def _diffusion_terms(self, region: ng.Region | None = None) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol]:
         """Mass and conductivity, ρc/Δt u v + k ∇u·∇v, on ``region`` (None: everywhere)."""

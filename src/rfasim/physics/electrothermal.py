@@ -16,7 +16,7 @@ from typing import Callable
 import ngsolve as ng
 import numpy as np
 
-from rfasim.config.schema import CellDeathConfig, ProtocolSegment, Scenario
+from rfasim.config.schema import CellDeathConfig, ProtocolSegment, Scenario, ThermalConfig
 from rfasim.geometry import names
 from rfasim.geometry.meshing import vertex_positions
 from rfasim.geometry.tissue import TissueTopology, boundary_vertices, region_vertices
@@ -50,6 +50,14 @@ def cell_death_model(config: CellDeathConfig, body_temperature_c: float) -> Cell
         )
     p = config.oneill
     return ONeillThreeState(kf_bar=p.si("kf_bar"), kb=p.si("kb"), t_k=p.t_k, body_temperature_c=body_temperature_c)
+
+
+def heat_stabilisation(thermal: ThermalConfig) -> dict:
+    """HeatSolver's shock-capturing keywords for the scenario's [thermal] section: its β, length,
+    form, and region (the saline channel, or the whole fluid)."""
+    region = names.IRRIGATION if thermal.shock_capturing_region == "channel" else "|".join(names.FLUID)
+    return {"shock_capturing": thermal.shock_capturing, "shock_capturing_length": thermal.shock_capturing_length,
+            "shock_capturing_form": thermal.shock_capturing_form, "shock_capturing_region": region}
 
 
 @dataclass(frozen=True)
@@ -242,8 +250,7 @@ class ElectroThermal:
             inflow = (names.IRRIGATION_INLET, saline_heat_capacity * self.advecting.inlet_speed, thermal.saline_temperature_c)
         self.heat = HeatSolver(
             mesh, order, "|".join(names.BODY_TEMPERATURE_BOUNDARIES), piecewise("heat_capacity"), piecewise("thermal_conductivity"),
-            None if self.advecting is None else self.advecting.field, shock_capturing=thermal.shock_capturing,
-            shock_capturing_length=thermal.shock_capturing_length, shock_capturing_form=thermal.shock_capturing_form,
+            None if self.advecting is None else self.advecting.field, **heat_stabilisation(thermal),
             advected_region="|".join(names.FLUID), inflow=inflow,
             constant_regions=tuple(name for name, law in laws.items() if law.constant_thermal_properties),
         )

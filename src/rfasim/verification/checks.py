@@ -169,12 +169,13 @@ def energy_balance() -> list[Check]:
 
 
 def coarse_scenario(**sections):
-    """The coarse default scenario at the prescribed indentation, still blood, plus overrides;
-    the generator's cut-offs are off (in still blood the thermistor reads the unirrigated
+    """The coarse default scenario at the prescribed indentation, still blood, no wall layers
+    (still blood has no thermal boundary layer for them to resolve), plus overrides; the
+    generator's cut-offs are off (in still blood the thermistor reads the unirrigated
     electrode, tens of kelvin above an irrigated one's: they would end most of these runs)."""
     from rfasim.config import build_scenario
 
-    overrides = {"mesh": {"resolution": "coarse"}, "placement": {"method": "prescribed"}, "flow": {"model": "still"},
+    overrides = {"mesh": {"resolution": "coarse", "wall_layer_count": 0}, "placement": {"method": "prescribed"}, "flow": {"model": "still"},
                  "protocol": {"generator_cutoffs": False}}
     for name, values in sections.items():
         overrides[name] = overrides.get(name, {}) | values
@@ -429,23 +430,22 @@ def flat_plate_nusselt() -> list[Check]:
     """Laminar blood flow over a heated flat plate (rfasim.verification.convection): the mean local
     Nusselt number over x = 2–4, 4–6 and 6–8 mm against Pohlhausen's 0.332 Re_x^½ Pr^⅓ (Blasius
     velocity, Pr 24) and the slipping wall's 0.564 Pe_x^½ (uniform velocity): at the pipeline's
-    interface element sizes as the pipeline meshes them (mesh.wall_layer_count), with
-    FLAT_PLATE_LAYER_COUNT wall layers (with the configured shock capturing and without it), and
-    at a refined size that verifies the check."""
+    interface element sizes as the pipeline meshes them (the defaults: mesh.wall_layer_count wall
+    layers, no shock capturing in the blood), without the layers and with the shock capturing in
+    the blood (thermal.shock_capturing_region = "fluid", the defaults before 2026-12-21), and at a
+    refined size that verifies the check."""
     from rfasim.config import build_scenario
     from rfasim.geometry.meshing import wall_layer_thicknesses
     from rfasim.verification.convection import flat_plate_nusselt as nusselt
 
     scenario = build_scenario()
-    layered = build_scenario(overrides={"mesh": {"wall_layer_count": FLAT_PLATE_LAYER_COUNT}})
-    unshocked = build_scenario(overrides={"thermal": {"shock_capturing": 0.0}})
+    shocked = build_scenario(overrides={"thermal": {"shock_capturing_region": "fluid"}})
     configured = tuple(t * 1e3 for t in wall_layer_thicknesses(scenario))
-    layers = tuple(t * 1e3 for t in wall_layer_thicknesses(layered))
     pipeline = {label: h for label, h in FLAT_PLATE_SIZES_MM.items() if label != "refined"}
     variants = (
-        (scenario, configured, pipeline, f"{len(configured)} wall layers (the default mesh)"),
-        (scenario, layers, pipeline, f"{len(layers)} wall layers, configured shock capturing"),
-        (unshocked, layers, pipeline, f"{len(layers)} wall layers, no shock capturing"),
+        (scenario, configured, pipeline, f"{len(configured)} wall layers, no shock capturing in the blood (the defaults)"),
+        (shocked, configured, pipeline, f"{len(configured)} wall layers, shock capturing in the blood"),
+        (shocked, (), pipeline, "no wall layers, shock capturing in the blood"),
         (scenario, (), {"refined": FLAT_PLATE_SIZES_MM["refined"]}, "no wall layers"),
     )
     checks = []
@@ -468,19 +468,17 @@ def heated_sphere_nusselt() -> list[Check]:
     alone), and in the pipeline's time-mean Navier–Stokes flow against Whitaker's correlation;
     on the coarse and medium presets' electrode sizes, with and without FLAT_PLATE_LAYER_COUNT
     wall layers on the sphere or one or two levels of wall refinement (mesh.wall_refinement_levels),
-    with the configured shock capturing and without it."""
+    with the shock capturing in the blood and without it (thermal.shock_capturing_region)."""
     from rfasim.config import build_scenario
     from rfasim.verification import sphere
 
-    def variant(preset: str, layers: int, shock_capturing: float | None, refinement: int = 0):
-        overrides = {"mesh": {"resolution": preset, "wall_layer_count": layers, "wall_refinement_levels": refinement}}
-        if shock_capturing is not None:
-            overrides["thermal"] = {"shock_capturing": shock_capturing}
-        return build_scenario(overrides=overrides)
+    def variant(preset: str, layers: int, region: str = "channel", refinement: int = 0):
+        return build_scenario(overrides={"mesh": {"resolution": preset, "wall_layer_count": layers, "wall_refinement_levels": refinement},
+                                         "thermal": {"shock_capturing_region": region}})
 
     def describe(scenario, elements: int) -> str:
         m = scenario.mesh
-        shock = "configured shock capturing" if scenario.thermal.shock_capturing else "no shock capturing"
+        shock = "shock capturing" if scenario.thermal.shock_capturing_region == "fluid" else "no shock capturing"
         walls = f"{m.wall_layer_count} wall layers" if m.wall_layer_count or not m.wall_refinement_levels else \
             f"{m.wall_refinement_levels} wall refinement levels"
         return f"{m.resolution} electrode size ({elements} elements), {walls}, {shock}"
@@ -491,9 +489,9 @@ def heated_sphere_nusselt() -> list[Check]:
     section = "Convective heat transfer: heated sphere, Stokes flow (heat scheme alone)"
     source = "Acrivos & Goddard 1965: 0.991 Pe^⅓ + 0.922"
     for preset, layers, refinement in meshes:
-        mesh = sphere.sphere_mesh(variant(preset, layers, None, refinement))
-        for shock_capturing in (None, 0.0):
-            scenario = variant(preset, layers, shock_capturing, refinement)
+        mesh = sphere.sphere_mesh(variant(preset, layers, refinement=refinement))
+        for region in ("fluid", "channel"):
+            scenario = variant(preset, layers, region, refinement)
             expected = sphere.acrivos_goddard_nusselt(sphere.peclet_number(scenario))
             result = sphere.sphere_nusselt(mesh, sphere.stokes_velocity(scenario), scenario, expected)
             checks.append(Check(section, f"Nu / Nu_ref, {describe(scenario, mesh.ne)}", result.ratio, 1.0,
@@ -501,9 +499,9 @@ def heated_sphere_nusselt() -> list[Check]:
     section = "Convective heat transfer: heated sphere, the pipeline's Navier–Stokes flow"
     source = "Whitaker 1972: 2 + (0.4 Re^½ + 0.06 Re^⅔) Pr^0.4"
     for layers, refinement in ((0, 0), (FLAT_PLATE_LAYER_COUNT, 0), (0, 1)):
-        run = sphere.heated_sphere(variant("medium", layers, None, refinement), (None, 0.0))
-        for shock_capturing, result in run.results.items():
-            scenario = variant("medium", layers, shock_capturing, refinement)
+        run = sphere.heated_sphere(variant("medium", layers, refinement=refinement))
+        for region, result in run.results.items():
+            scenario = variant("medium", layers, region, refinement)
             checks.append(Check(section, f"Nu / Nu_ref, {describe(scenario, run.elements)}, drag coefficient "
                                 f"{run.flow['drag_coefficient']:.2f}", result.ratio, 1.0,
                                 NUSSELT_TOLERANCE, "within relative", "", source))

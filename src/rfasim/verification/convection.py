@@ -31,7 +31,9 @@ from netgen.occ import Glue, OCCGeometry, WorkPlane, X, Y
 from scipy.integrate import solve_bvp
 
 from rfasim.config.schema import Scenario
+from rfasim.geometry import names
 from rfasim.physics.bioheat import HeatSolver
+from rfasim.physics.electrothermal import heat_stabilisation
 
 Profile = Literal["blasius", "slug"]
 
@@ -136,8 +138,8 @@ def plate_mesh(h_mm: float, geometry: PlateGeometry = PlateGeometry(), wall_laye
     above.edges.Min(X).name = "inflow"
     above.edges.Max(X).name = "outflow"
     above.edges.Max(Y).name = "top"
-    strip.name = above.name = "fluid"
-    layers = ([BoundaryLayerParameters(boundary="plate|symmetry", thickness=[t * mm for t in wall_layers_mm], domain="fluid")]
+    strip.name = above.name = names.BLOOD
+    layers = ([BoundaryLayerParameters(boundary="plate|symmetry", thickness=[t * mm for t in wall_layers_mm], domain=names.BLOOD)]
               if wall_layers_mm else [])
     ngmesh = OCCGeometry(Glue([strip, above]), dim=2).GenerateMesh(maxh=max(h_mm, FAR_FIELD_H_MM) * mm, boundary_layers=layers)
     ngmesh.Split2Tets()
@@ -160,9 +162,7 @@ def flat_plate_nusselt(
     ambient = scenario.thermal.body_temperature_c
     mesh = plate_mesh(h_mm, geometry, wall_layers_mm)
     solver = HeatSolver(mesh, 1, "plate|inflow|top", lambda _: ng.CF(rho_c), lambda _: ng.CF(k),
-                        velocity_field(profile, speed, viscosity), shock_capturing=scenario.thermal.shock_capturing,
-                        shock_capturing_length=scenario.thermal.shock_capturing_length,
-                        shock_capturing_form=scenario.thermal.shock_capturing_form)
+                        velocity_field(profile, speed, viscosity), **heat_stabilisation(scenario.thermal))
     walls = mesh.BoundaryCF({"plate": ambient + wall_excess_k}, default=ambient)
     temperature = solver.new_field(ambient)
     for _ in range(3):

@@ -55,9 +55,11 @@ import numpy as np
 from netgen.occ import Box, OCCGeometry, Pnt, Sphere, X
 
 from rfasim.config.schema import Scenario
+from rfasim.geometry import names
 from rfasim.geometry.layers import curved_with_wall_layers
 from rfasim.geometry.meshing import meshing_parameters, refine_walls, resolution_of, wall_layer_thicknesses
 from rfasim.physics.bioheat import HeatSolver
+from rfasim.physics.electrothermal import heat_stabilisation
 from rfasim.physics.flow import DivergenceFreeProjection, FlowSolverSettings, StabilisedNavierStokes, transient_linear_solver
 
 #: Whitaker's sphere correlation Nu = 2 + (A Re^½ + B Re^⅔) Pr^C (Whitaker 1972; Incropera eq. 7.56)
@@ -79,7 +81,7 @@ WALL_EXCESS_K = 10.0
 #: step is the steady state, the others let the lagged shock capturing settle)
 STEADY_STEPS = 5
 STEADY_STEP_S = 1e6
-FLUID = "fluid"
+FLUID = names.BLOOD
 
 
 def whitaker_nusselt(reynolds: float, prandtl: float) -> float:
@@ -230,9 +232,7 @@ def sphere_nusselt(mesh: ng.Mesh, velocity: ng.CoefficientFunction, scenario: Sc
     ambient = thermal.body_temperature_c
     d = scenario.catheter.si("diameter_mm")
     solver = HeatSolver(mesh, scenario.mesh.element_order, "sphere|inflow", lambda _: ng.CF(rho_c), lambda _: ng.CF(k),
-                        velocity, shock_capturing=thermal.shock_capturing,
-                        shock_capturing_length=thermal.shock_capturing_length,
-                        shock_capturing_form=thermal.shock_capturing_form)
+                        velocity, **heat_stabilisation(thermal))
     walls = mesh.BoundaryCF({"sphere": ambient + WALL_EXCESS_K}, default=ambient)
     sphere_dofs = np.zeros(solver.space.ndof, dtype=bool)
     for element in mesh.Elements(ng.BND):
@@ -264,15 +264,16 @@ class SphereVariant:
     elements: int
     vertices: int
     flow: dict[str, float]
-    results: dict[float, SphereNusselt]  # by shock_capturing
+    results: dict[str, SphereNusselt]  # by thermal.shock_capturing_region
     mesh_s: float
     flow_s: float
 
 
-def heated_sphere(scenario: Scenario, shock_capturings: tuple[float | None, ...] = (None, 0.0)) -> SphereVariant:
+def heated_sphere(scenario: Scenario, shock_capturing_regions: tuple[str, ...] = ("fluid", "channel")) -> SphereVariant:
     """Mesh (the scenario's resolution and mesh.wall_layer_count), the time-mean flow of the
-    scenario's first flow phase (``pipeline.flow_settings``), and Nu for each shock-capturing
-    strength (None: the scenario's). Call inside ``ng.TaskManager()``."""
+    scenario's first flow phase (``pipeline.flow_settings``), and Nu for each
+    thermal.shock_capturing_region (the sphere's fluid is blood: "fluid" has the scenario's shock
+    capturing in it, "channel" none). Call inside ``ng.TaskManager()``."""
     from rfasim.pipeline import flow_settings
 
     start = time.perf_counter()
@@ -281,9 +282,8 @@ def heated_sphere(scenario: Scenario, shock_capturings: tuple[float | None, ...]
     flow = sphere_flow(mesh, scenario, flow_settings(scenario, later_phase=False))
     flow_s = time.perf_counter() - start - mesh_s
     results = {}
-    for strength in shock_capturings:
-        settings = scenario if strength is None else scenario.model_copy(
-            update={"thermal": scenario.thermal.model_copy(update={"shock_capturing": strength})})
-        results[settings.thermal.shock_capturing] = sphere_nusselt(mesh, flow.velocity, settings)
+    for region in shock_capturing_regions:
+        settings = scenario.model_copy(update={"thermal": scenario.thermal.model_copy(update={"shock_capturing_region": region})})
+        results[region] = sphere_nusselt(mesh, flow.velocity, settings)
     return SphereVariant(scenario.mesh.resolution, resolution_of(scenario).electrode_h_mm, scenario.mesh.wall_layer_count,
                          scenario.mesh.wall_refinement_levels, mesh.ne, mesh.nv, flow.diagnostics, results, mesh_s, flow_s)
