@@ -182,7 +182,7 @@ class ElectricalConfig(Section):
     """Quasi-static potential with a Robin condition −σ∇Φ·n = Φ/R on Γout (paper §2.3)."""
 
     external_resistance_ohm_m2: float = quantity(
-        1.37629, "Ohm*m^2", "calibrated (rfasim calibrate --resolution medium, on the contact-deformed mesh: R_sys = 121 Ω at 30 W, 10 g, 0°)",
+        1.36834, "Ohm*m^2", "calibrated (rfasim calibrate --resolution medium, on the contact-deformed mesh with its wall layers: R_sys = 121 Ω at 30 W, 10 g, 0°)",
         "R of the Robin condition: resistance per unit area of everything outside the domain", gt=0,
     )
     target_system_resistance_ohm: float = quantity(
@@ -503,7 +503,7 @@ class CellDeathConfig(Section):
         source="model.md §7",
     )
     calibrated_forward_offset_c: float = quantity(
-        4.61, "K", "calibrated (rfasim calibrate --cell-death: 10 g / 0°, medium; docs/calibration.md)",
+        4.24, "K", "calibrated (rfasim calibrate --cell-death: 10 g / 0°, medium with its wall layers; docs/calibration.md)",
         "temperature offset of the alive → vulnerable rate k₁ in the paper-10g0 profile: k₁(T + offset)", ge=-20, le=20,
     )
     calibration_target_depth_mm: float = quantity(4.86, "mm", "paper Table 2 (10 g / 0°)", "published lesion depth of the calibration case", gt=0)
