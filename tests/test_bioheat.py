@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import ngsolve as ng
+import numpy as np
 import pytest
 
 from rfasim.config import build_scenario
@@ -186,19 +187,27 @@ def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_as
 
 
 def test_the_shock_capturing_acts_only_in_its_region():
-    """shock_capturing_region = "irrigation": the crosswind diffusion vanishes in the blood and is
-    the unrestricted one's in the channel (thermal.shock_capturing_region = "channel")."""
+    """shock_capturing_region = "irrigation" (thermal.shock_capturing_region = "channel"): the
+    step's matrix is the one without shock capturing wherever a dof touches only blood, and the
+    unrestricted one's wherever it touches only the channel."""
     from netgen.occ import Box, Glue, OCCGeometry, Pnt
 
     blood, channel = Box(Pnt(0, 0, 0), Pnt(1, 1, 1)).mat("blood"), Box(Pnt(1, 0, 0), Pnt(2, 1, 1)).mat("irrigation")
     mesh = ng.Mesh(OCCGeometry(Glue([blood, channel])).GenerateMesh(maxh=0.5))
-    rho_c, k = 4e6, 0.5  # cell Péclet ~10⁶ at 1 m/s: the switch is on
-    solvers = {region: HeatSolver(mesh, 1, "", lambda _: ng.CF(rho_c), lambda _: ng.CF(k), ng.CF((1.0, 0.5, 0.0)),
-                                  shock_capturing_region=region) for region in (None, "irrigation")}
-    diffusion = {}
-    for region, solver in solvers.items():
-        solver.lagged.Set(37 + 5 * ng.x * ng.y)
-        diffusion[region] = {part: ng.Integrate(solver._crosswind_diffusion(), mesh, definedon=mesh.Materials(part))
-                             for part in ("blood", "irrigation")}
-    assert diffusion[None]["blood"] > 0 and diffusion["irrigation"]["blood"] == 0
-    assert diffusion["irrigation"]["irrigation"] == pytest.approx(diffusion[None]["irrigation"], rel=1e-12)
+    rho_c, k = 4e6, 0.5  # cell Péclet ~10⁶ at 1 m/s: the crosswind switch is on
+    variants = {"none": (0.0, None), "everywhere": (0.5, None), "channel": (0.5, "irrigation")}
+    matrices = {}
+    for label, (beta, region) in variants.items():
+        solver = HeatSolver(mesh, 1, "", lambda _: ng.CF(rho_c), lambda _: ng.CF(k), ng.CF((1.0, 0.5, 0.0)),
+                            shock_capturing=beta, shock_capturing_region=region)
+        lagged = solver.new_field(37.0)
+        lagged.Set(37 + 5 * ng.x * ng.y)
+        solver.step(lagged, 0.1, ng.CF(0.0), ng.CF(37.0))
+        matrices[label] = solver.form.mat.AsVector().FV().NumPy().copy()
+    rows, cols, _ = solver.form.mat.COO()
+    x = np.array([p.point[0] for p in mesh.vertices])
+    in_blood, in_channel = x < 1 - 1e-9, x > 1 + 1e-9
+    only_blood, only_channel = in_blood[rows] & in_blood[cols], in_channel[rows] & in_channel[cols]
+    assert np.abs(matrices["everywhere"] - matrices["none"])[only_blood].max() > 0  # the term is there
+    assert np.array_equal(matrices["channel"][only_blood], matrices["none"][only_blood])
+    assert np.allclose(matrices["channel"][only_channel], matrices["everywhere"][only_channel], rtol=1e-12, atol=0)

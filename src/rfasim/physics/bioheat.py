@@ -137,9 +137,11 @@ class HeatSolver:
         self.shock_capturing_length = shock_capturing_length
         #: its strength: "advective" ρc|w·∇Tⁿ|, or "residual" |Rⁿ| (see _crosswind_diffusion)
         self.shock_capturing_form = shock_capturing_form
-        #: the subdomains (a material pattern) where it acts (None: wherever heat is advected)
-        self._shock_capturing_indicator = None if shock_capturing_region is None else \
-            mesh.MaterialCF({shock_capturing_region: 1.0}, default=0.0)
+        #: the subdomains (a material pattern) where it acts (None: wherever heat is advected); it
+        #: is evaluated and integrated there only
+        self.shock_capturing_region = advected_region if shock_capturing_region is None else shock_capturing_region
+        crosswind_subdomains = None if self.shock_capturing_region is None else mesh.Materials(self.shock_capturing_region)
+        self._crosswind_subdomains = crosswind_subdomains
         self._residual_form = (velocity is not None and stabilised and shock_capturing > 0
                                and shock_capturing_form == "residual")
         if self._residual_form:
@@ -155,7 +157,8 @@ class HeatSolver:
         self._inverse_dt = ng.Parameter(1.0)
         bonus = self._dx_bonus = curved_quadrature_bonus(mesh)
         self._dx = ng.dx(bonus_intorder=bonus)
-        crosswind = self._advects_stabilised and shock_capturing > 0
+        crosswind = self._advects_stabilised and shock_capturing > 0 and (
+            crosswind_subdomains is None or any(crosswind_subdomains.Mask()))
         self._gradient_length = GradientDirectionLength(mesh) if crosswind and shock_capturing_length == "gradient" else None
         self._rho_c = heat_capacity(self.lagged)
         self._k = conductivity(self.lagged)
@@ -172,8 +175,10 @@ class HeatSolver:
             name in self.constant_regions for name in advected)
         self._step_coefficients: list[tuple[ng.GridFunction, ng.CoefficientFunction]] = []
         self._phase_coefficients: list[tuple[ng.GridFunction, ng.CoefficientFunction]] = []
-        self._tau = self._element_constant(self._supg_weight(), self._per_phase) if self._advects_stabilised else ng.CF(0.0)
-        self._crosswind = self._element_constant(self._crosswind_diffusion(), False) if crosswind else None
+        self._tau = self._element_constant(self._supg_weight(), self._per_phase, advected_region) \
+            if self._advects_stabilised else ng.CF(0.0)
+        self._crosswind = self._element_constant(self._crosswind_diffusion(), False, self.shock_capturing_region) \
+            if crosswind else None
         advective = [self._galerkin_advection_term(), self._supg_streamline_term(), self._supg_mass_term(per_step=True),
                      self._crosswind_term(), self._inflow_term()]
         self.form = self._bilinear_form(self._diffusion_terms(), *advective)
@@ -208,11 +213,11 @@ class HeatSolver:
     def _advects_stabilised(self) -> bool:
         return self.velocity is not None and self.stabilised
 
-    def _element_constant(self, coefficient: ng.CoefficientFunction, per_phase: bool) -> ng.GridFunction:
-        """A piecewise-constant field holding the element means of ``coefficient``, refreshed each
-        step, or (``per_phase``) when the velocity or Δt has changed."""
-        region = {} if self.advected_region is None else {"definedon": self.advected_region}
-        field = ng.GridFunction(ng.L2(self.mesh, order=0, **region))
+    def _element_constant(self, coefficient: ng.CoefficientFunction, per_phase: bool, region: str | None) -> ng.GridFunction:
+        """A piecewise-constant field on ``region`` (a material pattern; None: everywhere) holding
+        the element means of ``coefficient``, refreshed each step, or (``per_phase``) when the
+        velocity or Δt has changed."""
+        field = ng.GridFunction(ng.L2(self.mesh, order=0, **({} if region is None else {"definedon": region})))
         (self._phase_coefficients if per_phase else self._step_coefficients).append((field, coefficient.Compile()))
         return field
 
@@ -240,9 +245,7 @@ class HeatSolver:
             residual = ng.sqrt((self._rho_c * (time_rate + w * gradient) - self._lagged_source) ** 2 + 1e-30)
             strength = ng.IfPos(residual - strength, strength, residual)
         h = ng.specialcf.mesh_size if self._gradient_length is None else self._gradient_length.field
-        beta = self.shock_capturing if self._shock_capturing_indicator is None else \
-            self.shock_capturing * self._shock_capturing_indicator
-        return beta * switch * h * strength / norm
+        return self.shock_capturing * switch * h * strength / norm
 
     def _diffusion_terms(self, region: ng.Region | None = None) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol]:
         """Mass and conductivity, ρc/Δt u v + k ∇u·∇v, on ``region`` (None: everywhere)."""
@@ -250,13 +253,14 @@ class HeatSolver:
         dx = self._dx if region is None else ng.dx(bonus_intorder=self._dx_bonus, definedon=region)
         return self._rho_c * self._inverse_dt * u * v + self._k * ng.grad(u) * ng.grad(v), dx
 
-    def _advected_measure(self, extra_order: int) -> ng.DifferentialSymbol:
-        """dx on the advected subdomains, ``extra_order`` above the bonus order. NGSolve integrates
+    def _advected_measure(self, extra_order: int, subdomains: ng.Region | None = None) -> ng.DifferentialSymbol:
+        """dx on ``subdomains`` (default: the advected ones), ``extra_order`` above the bonus order. NGSolve integrates
         a term at the sum of the trial and test orders less one for each side seen only through
         its gradient: each advective term gets back what that takes, so that it is integrated at
         the order of a term that holds u and v themselves, 2p + bonus (as they were, summed in one
         integrand, until 2026-12-20), except where noted."""
-        return ng.dx(bonus_intorder=self._dx_bonus + extra_order, definedon=self._advected_subdomains)
+        return ng.dx(bonus_intorder=self._dx_bonus + extra_order,
+                     definedon=self._advected_subdomains if subdomains is None else subdomains)
 
     def _galerkin_advection_term(self) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol] | None:
         """ρc (w·∇u) v; None without a velocity."""
@@ -282,7 +286,7 @@ class HeatSolver:
         if self._crosswind is None:
             return None
         u, v = self.space.TnT()
-        return self._crosswind * ng.grad(u) * ng.grad(v), self._advected_measure(2)
+        return self._crosswind * ng.grad(u) * ng.grad(v), self._advected_measure(2, self._crosswind_subdomains)
 
     def _supg_mass_term(self, per_step: bool) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol] | None:
         """τ ρc u (w·∇v), times 1/Δt if ``per_step``: SUPG's time-derivative part, whose Tⁿ half is
