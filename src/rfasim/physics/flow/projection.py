@@ -45,8 +45,9 @@ class DivergenceFreeProjection:
         refactor = prescribed_faces != self._prescribed_faces
         projected = ng.GridFunction(self.flux_space, "velocity")
         if self.method == "hybrid":
-            assembled = self._hybrid(velocity, normal_flux_dofs, refactor, projected)
-            if not self._conserving(projected, normal_flux_dofs):
+            prescribed = self._prescribed_field(normal_flux_dofs)
+            assembled = self._hybrid(velocity, normal_flux_dofs, prescribed, refactor, projected)
+            if not self._conserving(projected, prescribed):
                 # a curved element inverted at face integration points (a sliver at a curved
                 # wall) makes its broken face fluxes disagree with its neighbours': the saddle
                 # point's shared face dofs cannot (docs/flow.md)
@@ -90,8 +91,11 @@ class DivergenceFreeProjection:
         projected.vec.data = solution.components[0].vec
         return assembled
 
-    def _hybrid(self, velocity, normal_flux_dofs, refactor: bool, projected: ng.GridFunction) -> float:
-        """The hybridised solve (class doc) into ``projected``; returns when assembly ended."""
+    def _hybrid(self, velocity, normal_flux_dofs, prescribed: ng.GridFunction, refactor: bool,
+                projected: ng.GridFunction) -> float:
+        """The hybridised solve (class doc) into ``projected``; ``prescribed``: the prescribed fluxes
+        as a conforming RT0 field (its normal trace is nonzero only on those faces). Returns when
+        assembly ended."""
         mesh, definedon = self.mesh, self.definedon
         if refactor:
             broken = ng.Discontinuous(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
@@ -111,8 +115,6 @@ class DivergenceFreeProjection:
                 free[offset + int(d)] = False
             self._space, self._form, self._free, self._broken = space, form, free, broken
         space, form = self._space, self._form
-        # prescribed fluxes as a conforming RT0 field (its normal trace is nonzero only on those faces)
-        prescribed = self._prescribed_field(normal_flux_dofs)
         (v, _, mu) = space.TestFunction()
         n = ng.specialcf.normal(mesh.dim)
         rhs = ng.LinearForm(space)
@@ -132,17 +134,16 @@ class DivergenceFreeProjection:
         return assembled
 
     def _prescribed_field(self, normal_flux_dofs) -> ng.GridFunction:
-        field = ng.GridFunction(ng.HDiv(self.mesh, order=0, RT=True, definedon=self.definedon))
+        field = ng.GridFunction(self.flux_space)
         for dof, value in normal_flux_dofs.items():
             field.vec[dof] = value
         return field
 
-    def _conserving(self, projected: ng.GridFunction, normal_flux_dofs) -> bool:
+    def _conserving(self, projected: ng.GridFunction, prescribed: ng.GridFunction) -> bool:
         """Whether every element's net outflux ∫_T div w is below CONSERVATION_TOLERANCE times
         the total prescribed flux Σ_F |∫_F w·n|."""
         n = ng.specialcf.normal(self.mesh.dim)
         region = self.mesh.Materials(self.definedon)
-        prescribed = self._prescribed_field(normal_flux_dofs)
         total = ng.Integrate(ng.sqrt((prescribed * n) ** 2) * ng.dx(element_boundary=True, definedon=region), self.mesh)
         net = ng.Integrate(ng.div(projected) * ng.dx(definedon=region), self.mesh, element_wise=True)
         return float(np.abs(net.NumPy()).max()) <= CONSERVATION_TOLERANCE * max(total, 1e-300)
