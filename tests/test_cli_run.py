@@ -173,6 +173,26 @@ def test_diverging_solver_exits_nonzero_and_writes_nothing(tmp_path, monkeypatch
     assert [p.name for p in tmp_path.iterdir()] == ["short.toml"]
 
 
+def test_wall_layers_that_cannot_be_inserted_stop_the_run_in_one_line(tmp_path, monkeypatch):
+    """A mesh the wall layers cannot be inserted into (here: no thinning allowed at all) is a
+    stage failure: one line that says so, exit 3, nothing written."""
+    from rfasim.geometry import layers
+    from rfasim.geometry.meshing import MESH_CACHE_ENV
+
+    monkeypatch.setattr(layers, "MAX_THINNING", 0)
+    monkeypatch.delenv(MESH_CACHE_ENV, raising=False)  # a cached mesh would have its layers already
+    scenario_file = tmp_path / "short.toml"
+    scenario_file.write_text(PRESCRIBED_STILL)
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["run", str(scenario_file), "--out", str(out)])
+    assert result.exit_code == EXIT_SOLVER_FAILURE
+    errors = [line for line in result.stderr.splitlines() if line.startswith("rfasim: error:")]
+    assert len(errors) == 1 and errors[0].startswith("rfasim: error: meshing failed, no lesion reported: wall layers:")
+    assert "Traceback" not in result.stderr
+    assert not out.exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["short.toml"]
+
+
 def test_energy_ledger_balances_at_every_step(finished_run):
     """Issue 15: the power splits into the regions and the outside to the power constraint, and
     the heat balances to 1 % at every step, with blood flow, saline and a 30° tilt."""

@@ -100,7 +100,7 @@ def run(
         except OSError as error:
             shutil.rmtree(restart, ignore_errors=True)
             fail(f"cannot write the checkpoint folder {restart}: {error.strerror or error}")
-    from rfasim.pipeline import STAGE_FAILURES, run_scenario
+    from rfasim.pipeline import STAGE_FAILURES, failure_line, run_scenario
     from rfasim.report.summary import human_summary
     from rfasim.report.writer import write_run
 
@@ -128,7 +128,7 @@ def run(
                                   on_stage=on_stage)
         except STAGE_FAILURES as error:
             shutil.rmtree(restart, ignore_errors=True)
-            fail(f"solver diverged, no lesion reported: {error}", EXIT_SOLVER_FAILURE)
+            fail(failure_line(error, "no lesion reported"), EXIT_SOLVER_FAILURE)
     data = write_run(result, out)
     shutil.rmtree(restart, ignore_errors=True)
     print(human_summary(data))
@@ -174,7 +174,7 @@ def calibrate(
 def _calibrate_cell_death(scenario: Scenario, threads: int) -> None:
     """Run the calibration case once and fit the k₁ offset by replays of its temperature history."""
     from rfasim.physics.calibration import fit_forward_offset
-    from rfasim.pipeline import STAGE_FAILURES, run_scenario
+    from rfasim.pipeline import STAGE_FAILURES, failure_line, run_scenario
 
     def log(message: str) -> None:
         print(f"rfasim: {message}", file=sys.stderr, flush=True)
@@ -182,7 +182,7 @@ def _calibrate_cell_death(scenario: Scenario, threads: int) -> None:
     try:
         result = run_scenario(scenario, threads=threads, on_stage=lambda name: log(f"stage {name}"))
     except STAGE_FAILURES as error:
-        fail(f"solver diverged, nothing calibrated: {error}", EXIT_SOLVER_FAILURE)
+        fail(failure_line(error, "nothing calibrated"), EXIT_SOLVER_FAILURE)
 
     def surface(lesion: dict[str, float]) -> str:
         return f"surface lesion {lesion['surface_width_mm']:.2f} × {lesion['surface_length_mm']:.2f} mm"

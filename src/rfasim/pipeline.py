@@ -21,6 +21,7 @@ import numpy as np
 
 from rfasim.config.schema import CELL_DEATH_PROFILES, Scenario
 from rfasim.geometry.deformed import DeformedDomain, DeformedMeshError, deformed_mesh
+from rfasim.geometry.layers import WallLayerError
 from rfasim.geometry.meshing import MeshedDomain, MeshGenerationError, generate_mesh, resolution_of
 from rfasim.geometry.tissue import TissueTopology
 from rfasim.lesion import LesionMetrics, measure_lesion
@@ -31,7 +32,15 @@ from rfasim.physics.electrothermal import ElectroThermal, ElectroThermalResult, 
 from rfasim.physics.flow import FlowField, FlowSolverSettings, IrrigationFlow, MomentumSolveError
 
 #: what a stage raises when it cannot deliver a converged, finite state (the CLI exits 3)
-STAGE_FAILURES = (SolverDivergence, ContactDivergence, DeformedMeshError, MeshGenerationError)
+#: what a stage raises when it cannot make its artefact from this scenario: the run stops, and
+#: nothing downstream may use it
+MESH_FAILURES = (DeformedMeshError, MeshGenerationError, WallLayerError)
+STAGE_FAILURES = (SolverDivergence, ContactDivergence, *MESH_FAILURES)
+
+
+def failure_line(error: Exception, consequence: str) -> str:
+    """The one line a stage failure gets: what failed, ``consequence``, and why."""
+    return f"{'meshing failed' if isinstance(error, MESH_FAILURES) else 'solver diverged'}, {consequence}: {error}"
 
 
 @dataclass(frozen=True)

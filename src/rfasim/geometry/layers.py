@@ -17,7 +17,8 @@ they do not depend on how the CAD faces meet:
    ``radius_full`` of the tip centre, falls linearly to 0 at 1.5 × ``radius_full``, is 0 where the
    wall meets another boundary of the blood or bends sharply (c_v < ``MIN_COSINE``), and is halved
    at the vertices of any blood tetrahedron that would keep less than ``MIN_KEPT_VOLUME`` of its
-   volume (a slit, the wedge between tissue and catheter) or layer tetrahedron that would invert,
+   volume (a slit, the wedge between tissue and catheter; where none of its own vertices has a
+   stack left, at the wall vertices whose stacks push it) or layer tetrahedron that would invert,
    until none does. The blood vertices off the walls within PUSH_DEPTH stack heights of a wall
    move with the stack of their nearest wall vertex, fading linearly with distance, so that the
    elements the stacks push aside are squeezed over that depth, not only in their first layer.
@@ -60,6 +61,10 @@ MAX_THINNING = 40
 TAPER = 1.5
 #: insertions at most, each leaving out the stacks next to inverted curved elements
 MAX_CURVING_ATTEMPTS = 5
+
+
+class WallLayerError(RuntimeError):
+    """The wall layers cannot be inserted into the mesh as configured."""
 
 
 @dataclass(frozen=True)
@@ -204,7 +209,12 @@ def _stack_geometry(points: np.ndarray, fluid: np.ndarray, walls: _Walls, thickn
         push = np.zeros((count, 3))
         push[free] = weight[:, None] * shift[nearest_wall[free]]
         squeezed = np.zeros(count, dtype=bool)
-        squeezed[fluid[signed_volumes(points + shift + push, fluid) / before < MIN_KEPT_VOLUME].ravel()] = True
+        flattened = fluid[signed_volumes(points + shift + push, fluid) / before < MIN_KEPT_VOLUME]
+        squeezed[flattened.ravel()] = True
+        # one flattened only by the push of other vertices' stacks: those stacks are thinned
+        stuck = flattened[~(scale[flattened] > 0).any(axis=1)].ravel()
+        pushers = nearest_wall[stuck[np.any(push[stuck] != 0, axis=1)]]
+        squeezed[pushers] = True
         # the layer tetrahedra that do not collapse (an unstacked vertex is the same point at every level)
         distinct = np.where(scale[vertex] > 0, vertex * (layers + 1) + level, vertex * (layers + 1))
         distinct.sort(axis=1)
@@ -216,7 +226,8 @@ def _stack_geometry(points: np.ndarray, fluid: np.ndarray, walls: _Walls, thickn
             pusher = np.where(np.any(push != 0, axis=1), nearest_wall, -1)
             return _Stacks(shift, push, pusher, scale, vertex[kept], level[kept], sign[kept])
         scale[squeezed] = np.where(scale[squeezed] * 0.5 < MIN_SCALE, 0.0, scale[squeezed] * 0.5)
-    raise RuntimeError("wall layers: the stacks could not be thinned enough to keep every element valid")
+    raise WallLayerError(f"wall layers: the stacks could not be thinned enough in {MAX_THINNING} halvings to keep "
+                         "every element valid (mesh.wall_layer_count = 0 meshes without them)")
 
 
 def insert_wall_layers(ngmesh, walls: set[str] | tuple[str, ...], domain: str, thicknesses: list[float],
@@ -288,4 +299,5 @@ def curved_with_wall_layers(ngmesh, walls, domain: str, thicknesses: list[float]
         if not len(culprits):
             return trial, mesh, report
         excluded = np.union1d(excluded, culprits)
-    raise RuntimeError(f"wall layers: curved elements still invert after {MAX_CURVING_ATTEMPTS} attempts")
+    raise WallLayerError(f"wall layers: curved elements still invert after {MAX_CURVING_ATTEMPTS} insertions "
+                         "(mesh.wall_layer_count = 0 meshes without them)")
