@@ -109,6 +109,7 @@ def test_timeseries_has_every_step(finished_run):
     ledger = {f"power_{region}_w" for region in ("tissue", "blood", "saline", "catheter_and_board", "external")}
     ledger |= {"heat_source_w", "heat_stored_w", "heat_saline_w", "ledger_imbalance"}
     ledger |= {f"heat_out_{boundary}_w" for boundary in ("blood_top", "blood_lateral", "tissue_lateral", "board_lateral", "board_bottom")}
+    ledger |= {f"impedance_change_{region}_ohm" for region in ("tissue", "blood", "saline", "catheter_and_board")}
     assert set(rows[0]) == {"time_s", "power_w", "voltage_v", "current_a", "impedance_ohm", "thermistor_c", "max_tissue_temperature_c",
                             "max_blood_temperature_c", "max_tissue_surface_temperature_c", "segment", "thermistor_target_c",
                             "lesion_depth_mm", "lesion_width_mm", "lesion_volume_mm3"} | ledger
@@ -211,3 +212,24 @@ def test_energy_ledger_balances_at_every_step(finished_run):
     assert summary["max_ledger_imbalance"] == max(row["ledger_imbalance"] for row in rows)
     rf = summary["energy_ledger"]["rf_phase"]
     assert rf["power_j"] == pytest.approx(25.0 * 3.0, rel=1e-3)
+
+
+def test_the_impedance_drop_is_split_into_its_regions(finished_run):
+    """The lead-field theorem (rfasim.physics.electrical): at every RF step the regions' parts
+    add up to the change of R_sys from the first step, the heated tissue's is a drop (σ grows
+    with T) and the catheter's (constant σ) is nil; summary.json has the split at the end of RF, and
+    the start's impedance split into the regions' P/I² and the outside's."""
+    out, _ = finished_run
+    rows = [{k: float(v) if v else math.nan for k, v in row.items()} for row in csv.DictReader((out / "timeseries.csv").open())]
+    summary = json.loads((out / "summary.json").read_text())
+    regions = ("tissue", "blood", "saline", "catheter_and_board")
+    initial = summary["initial_impedance_ohm"]
+    assert all(rows[0][f"impedance_change_{region}_ohm"] == 0 for region in regions)  # σ⁰ itself
+    for row in rows[1:3]:
+        parts = [row[f"impedance_change_{region}_ohm"] for region in regions]
+        largest = max(abs(part) for part in parts)
+        assert sum(parts) == pytest.approx(row["impedance_ohm"] - initial, abs=1e-3 * largest)
+        assert row["impedance_change_tissue_ohm"] < 0
+        assert row["impedance_change_catheter_and_board_ohm"] == pytest.approx(0, abs=1e-9 * largest)
+    assert summary["impedance_drop_by_region_ohm"] == {region: -rows[2][f"impedance_change_{region}_ohm"] for region in regions}
+    assert sum(summary["impedance_by_region_ohm"].values()) == pytest.approx(initial, rel=1e-3)

@@ -150,3 +150,41 @@ def test_the_safety_volumes_shrink_with_the_threshold_and_vanish_above_the_peak(
     assert default["tissue_critical"] > default["steam_pop"] > 0 and default["blood_char"] > 0
     peak = max(r["max_tissue_temperature_c"] for r in result.timeseries)
     assert volumes(tissue_critical_c=min(peak + 1.0, 150.0))["tissue_critical"] == 0.0
+
+
+def test_the_impedance_change_splits_by_region_as_for_resistors_in_series():
+    """The lead-field theorem (rfasim.physics.electrical): a column of two conductors in series
+    between the driven top and a Robin bottom (R_sys = L₁/(σ₁A) + L₂/(σ₂A) + R/A, exact for P1)
+    with σ₂ raised by half: the change L₂/A (1/σ₂' − 1/σ₂) is all the lower conductor's, and the
+    measured R_sys changes by it."""
+    from netgen.occ import X, Y, Z, Box, Glue, OCCGeometry, Pnt
+
+    from rfasim.physics.electrical import ImpedanceReference, PotentialSolver
+
+    side, upper_length, lower_length = 2e-3, 1e-3, 3e-3
+    upper = Box(Pnt(0, 0, lower_length), Pnt(side, side, lower_length + upper_length)).mat("upper")
+    lower = Box(Pnt(0, 0, 0), Pnt(side, side, lower_length)).mat("lower")
+    upper.faces.Max(Z).name, lower.faces.Min(Z).name = "top", "bottom"
+    for box in (upper, lower):
+        for face in (box.faces.Min(X), box.faces.Max(X), box.faces.Min(Y), box.faces.Max(Y)):
+            face.name = "side"
+    mesh = ng.Mesh(OCCGeometry(Glue([upper, lower])).GenerateMesh(maxh=0.8e-3))
+    area, resistance = side**2, 2e-4  # [m²], [Ω·m²]
+    solver = PotentialSolver(mesh, 1, driven="top", ground=None, robin="bottom", external_resistance=resistance)
+    sigma_upper, sigma_lower, raised = 0.6, 0.4, 0.6
+
+    def conductivity(lower_value):
+        return mesh.MaterialCF({"upper": sigma_upper, "lower": lower_value})
+
+    def series(lower_value):
+        return upper_length / (sigma_upper * area) + lower_length / (lower_value * area) + resistance / area
+
+    before_sigma, after_sigma = conductivity(sigma_lower), conductivity(raised)
+    reference = ImpedanceReference(before_sigma, solver.solve_at_power(before_sigma, 2.0))
+    after = solver.solve_at_power(after_sigma, 30.0)
+    assert reference.state.impedance == pytest.approx(series(sigma_lower), rel=1e-8)
+    assert after.impedance == pytest.approx(series(raised), rel=1e-8)
+    parts = solver.impedance_change_by_material(reference, after_sigma, after)
+    expected = lower_length / area * (1 / raised - 1 / sigma_lower)
+    assert parts["lower"] == pytest.approx(expected, rel=1e-8)
+    assert parts["upper"] == 0.0

@@ -65,3 +65,18 @@ def test_temperature_control(quick, capsys):
     assert all(row["thermistor_target_c"] == target and row["segment"] == 0.0 for row in rows)
     assert "thermistor" in capsys.readouterr().out
     assert (quick / names["FIGURE"]).stat().st_size > 0
+
+
+def test_impedance_drop(quick, capsys):
+    """The split adds up to the drop; each bound grows with its temperature, the blood at the
+    saline's temperature raises R_sys, and tissue and blood at their hottest bound the run's drop
+    (Rayleigh's monotonicity law)."""
+    names = runpy.run_path(str(EXAMPLES / "impedance_drop.py"), run_name="__main__")
+    metrics, bounds = names["metrics"], names["bounds"]
+    parts = metrics["impedance_drop_by_region_ohm"].values()
+    assert sum(parts) == pytest.approx(metrics["impedance_drop_rf_ohm"], abs=1e-3 * max(abs(p) for p in parts))
+    assert sum(metrics["impedance_by_region_ohm"].values()) == pytest.approx(metrics["initial_impedance_ohm"], rel=1e-3)
+    assert 0 < bounds[("tissue", 60.0)] < bounds[("tissue", 80.0)] < bounds[("tissue", 100.0)]
+    assert bounds[("blood", 28.0)] < 0 < bounds[("blood", 47.0)]
+    assert names["whole_run_bound"] >= metrics["impedance_drop_rf_ohm"] > 0
+    assert "R_sys falls by" in capsys.readouterr().out

@@ -40,7 +40,8 @@ def test_run_completes_at_every_tilt(runs, angle):
     s, _, result, lesion = runs[(angle, "downstream")]
     assert result.max_power_error < 1e-3
     undefined_off_rf = {"impedance_ohm", "segment", "thermistor_target_c"}  # NaN where no RF segment runs
-    assert all(math.isfinite(v) for row in result.timeseries for k, v in row.items() if k not in undefined_off_rf)
+    assert all(math.isfinite(v) for row in result.timeseries for k, v in row.items()
+               if k not in undefined_off_rf and not k.startswith("impedance_change_"))
     assert lesion.isotherm.volume > 0 and lesion.isotherm.depth > 0
     assert lesion.damage.volume <= lesion.isotherm.volume
     assert 60 < result.initial_impedance < 250

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from rfasim.report.summary import impedance_at, impedance_summary, transmurality
+from rfasim.report.summary import impedance_at, impedance_split, impedance_summary, transmurality
 
 
 def rows(times, impedances):
@@ -34,6 +34,23 @@ def test_rf_shorter_than_5_s_has_no_early_reading():
     summary = impedance_summary(rows([1.0, 2.0, 3.0], [99.0, 98.5, 98.0]), 100.0, 3.0)
     assert summary["impedance_early_ohm"] is None and summary["impedance_drop_early_ohm"] is None
     assert summary["impedance_drop_rf_ohm"] == pytest.approx(2.0)
+
+
+def test_the_impedance_is_split_at_the_first_step_with_current_and_its_drop_at_the_last():
+    """P_region/I² at the first RF step with current (a controlled step may have none), the drop's
+    parts with their signs turned at the last RF step, not in the relaxation."""
+    def step(time, current, tissue_w, blood_w, external_w, tissue_change, blood_change):
+        return {"time_s": time, "current_a": current, "power_tissue_w": tissue_w, "power_blood_w": blood_w,
+                "power_external_w": external_w, "impedance_change_tissue_ohm": tissue_change,
+                "impedance_change_blood_ohm": blood_change}
+
+    steps = [step(1.0, 0.0, 0.0, 0.0, 0.0, math.nan, math.nan), step(2.0, 0.5, 2.5, 10.0, 12.5, 0.0, 0.0),
+             step(3.0, 0.5, 2.4, 10.0, 12.5, -1.5, 0.25), step(4.0, 0.0, 0.0, 0.0, 0.0, math.nan, math.nan)]
+    split = impedance_split(steps, 3.0)
+    assert split["impedance_by_region_ohm"] == {"tissue": 10.0, "blood": 40.0, "external": 50.0}
+    assert split["impedance_drop_by_region_ohm"] == {"tissue": 1.5, "blood": -0.25}
+    no_current = impedance_split(steps[:1], 1.0)
+    assert all(math.isnan(v) for v in [*no_current["impedance_by_region_ohm"].values(), *no_current["impedance_drop_by_region_ohm"].values()])
 
 
 def test_a_lesion_as_deep_as_the_wall_is_transmural_and_a_shallower_one_keeps_its_margin():

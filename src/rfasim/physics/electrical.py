@@ -11,6 +11,19 @@ V = sqrt(P / P₁), P₁ = ∫σ|∇Φ₁|² + ∫Γout Φ₁²/R (the Robin con
 Φ²/R). The current I is read from the discrete residual at the driven dofs, so V·I is an
 independent check of the power balance; the system resistance is R_sys = V/I = V²/P.
 
+Where a change of R_sys comes from (the lead-field theorem, Geselowitz 1971): with Φ⁰, I⁰ the
+potential and current at a reference conductivity σ⁰ and Φ, I at σ, the same boundaries and R,
+
+    R_sys − R_sys⁰ = −∫Ω (σ − σ⁰) ∇Φ⁰·∇Φ dx / (I⁰ I),
+
+so the integral over each subdomain is its part of the change
+(:meth:`PotentialSolver.impedance_change_by_material`). It holds for the Galerkin solutions as
+well: for the unit-voltage solutions u⁰, u, the difference u − u⁰ vanishes on the Dirichlet
+boundaries, so a_σ(u, u − u⁰) = a_σ⁰(u⁰, u − u⁰) = 0, G = a_σ(u, u) = I/V, and G − G⁰ =
+a_σ(u, u⁰) − a_σ⁰(u⁰, u) = ∫(σ − σ⁰)∇u·∇u⁰ (R's boundary term cancels); the parts add up to the
+change up to the solver's tolerance and the difference between the form's quadrature and the
+integral's.
+
 With blood below the wall instead of the board (``domain.backing = "blood"``), that blood's side
 and bottom join Γout and nothing is grounded: current leaves through every outer boundary of
 blood and tissue towards the dispersive patch. The rest of the body stays the same resistor, so
@@ -58,6 +71,17 @@ class PotentialState:
         ∫σ|∇Φ|² + ∫Γout Φ²/R (high-order quadrature) and V·I with I from the discrete flux."""
         integrated = self.power_volume + self.power_external
         return max(abs(integrated - self.target_power), abs(self.voltage * self.current - self.target_power)) / self.target_power
+
+
+@dataclass(frozen=True)
+class ImpedanceReference:
+    """The circuit at a reference conductivity σ⁰ (the start of the ablation), against which
+    :meth:`PotentialSolver.impedance_change_by_material` splits a change of R_sys."""
+
+    #: σ⁰, a coefficient that no longer changes [S/m]
+    conductivity: ng.CoefficientFunction
+    #: Φ⁰ and I⁰ at σ⁰, at any power (the change scales with Φ⁰/I⁰) [V], [A]
+    state: PotentialState
 
 
 class PotentialSolver:
@@ -153,6 +177,16 @@ class PotentialSolver:
             ),
             target_power=power,
         )
+
+    def impedance_change_by_material(self, reference: ImpedanceReference, sigma: ng.CoefficientFunction,
+                                     state: PotentialState) -> dict[str, float]:
+        """Each subdomain's part [Ω] of the change of R_sys from ``reference`` to the solution
+        ``state`` at ``sigma``: −∫_m (σ − σ⁰)∇Φ⁰·∇Φ dx / (I⁰ I) (module doc)."""
+        before = reference.state
+        integrand = ((sigma - reference.conductivity) * ng.grad(before.potential) * ng.grad(state.potential)).Compile()
+        parts = ng.Integrate(integrand, self.mesh, order=self._quadrature_order, region_wise=True)
+        scale = -1.0 / (before.current * state.current)
+        return {material: scale * float(part) for material, part in zip(self.mesh.GetMaterials(), parts)}
 
     def ground_current(self, sigma: ng.CoefficientFunction, potential: ng.GridFunction) -> float:
         """Current [A] into the ground boundary: minus the discrete reaction −Σ_{i ∈ ground} (AΦ)_i

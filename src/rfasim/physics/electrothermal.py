@@ -24,7 +24,7 @@ from rfasim.materials import laws_by_subdomain
 from rfasim.physics.bioheat import HeatSolver
 from rfasim.physics.checkpoint import CheckpointStore, LoopState
 from rfasim.physics.celldeath import ArrheniusThreeState, CellDeathModel, ONeillThreeState, step_state
-from rfasim.physics.electrical import joule_heating, scenario_potential
+from rfasim.physics.electrical import ImpedanceReference, joule_heating, scenario_potential
 from rfasim.physics.flow import AdvectingVelocity, FlowField
 from rfasim.physics.ledger import EnergyLedger, power_regions
 from rfasim.physics.series import FieldRecorder, FieldSeries
@@ -285,6 +285,7 @@ class ElectroThermal:
         limits = safety_limits(scenario)
         recorder = FieldRecorder(scenario.output)
         temperature = self.initial_temperature()
+        impedance_reference = self.impedance_reference(temperature)
         if resume is None:
             initial = temperature.vec.FV().NumPy()
             resume = LoopState(
@@ -326,10 +327,13 @@ class ElectroThermal:
                 if math.isnan(loop.initial_impedance):
                     loop.initial_impedance = solution.impedance
                 circuit = (solution.voltage, solution.current, solution.impedance)
+                impedance_change = self.ledger.by_region(
+                    self.potential.impedance_change_by_material(impedance_reference, sigma, solution))
                 loop.rf_off_potential = potential_field.vec.FV().NumPy().copy()  # the last one solved, for RF off
             else:
                 source = 0.0
                 circuit = (0.0, 0.0, math.nan)
+                impedance_change = dict.fromkeys(self.ledger.regions, math.nan)
             try:
                 following = self.heat.step(temperature, step.dt, source, self.boundary_temperature)
             except FloatingPointError as error:
@@ -344,7 +348,8 @@ class ElectroThermal:
             loop.tissue_temperature_history.append(end.copy())
             temperature = following
             t = step.t_end
-            row = self._record(t, circuit, temperature) | self._segment_columns(step, segment) | ledger
+            row = (self._record(t, circuit, temperature) | self._segment_columns(step, segment) | ledger
+                   | {f"impedance_change_{region}_ohm": value for region, value in impedance_change.items()})
             thermistor = row["thermistor_c"]
             loop.timeseries.append(row)
             values_by_region = {region: self.vertex_values(temperature, region) for region in (names.TISSUE, names.BLOOD)}
@@ -387,6 +392,14 @@ class ElectroThermal:
             cutoff=loop.cutoff,
             field_series=FieldSeries.of(loop),
         )
+
+    def impedance_reference(self, temperature: ng.GridFunction) -> ImpedanceReference:
+        """The circuit at σ(``temperature``) (the start of the ablation): each RF step's
+        ``impedance_change_<region>_ohm`` columns split the change of R_sys from it by region
+        (rfasim.physics.electrical)."""
+        frozen = self._field(self.heat.space, temperature.vec.FV().NumPy().copy())
+        self._lagged.vec.data = temperature.vec
+        return ImpedanceReference(self.conductivity(frozen), self.potential.solve_at_power(self._sigma, 1.0))
 
     def initial_temperature(self) -> ng.GridFunction:
         """Body temperature; with flow, the irrigation channel already holds saline (the catheter

@@ -62,6 +62,10 @@ class EnergyLedger:
             taken |= dofs
             self._held_dofs[boundary] = np.flatnonzero(dofs)
 
+    def by_region(self, per_material: dict[str, float]) -> dict[str, float]:
+        """Per-subdomain values summed into the ledger's regions."""
+        return {region: float(sum(per_material.get(part, 0.0) for part in parts)) for region, parts in self.regions.items()}
+
     def step(self, previous: ng.GridFunction, following: ng.GridFunction, dt: float,
              potential: PotentialState | None) -> dict[str, float]:
         """The ledger of the step that took ``previous`` to ``following`` with the Joule heat of
@@ -71,9 +75,7 @@ class EnergyLedger:
         heat, order = self.heat, self._order
         row = {f"power_{region}_w": 0.0 for region in (*self.regions, "external")}
         if potential is not None:
-            per_material = potential.power_by_material
-            for region, parts in self.regions.items():
-                row[f"power_{region}_w"] = float(sum(per_material.get(part, 0.0) for part in parts))
+            row |= {f"power_{region}_w": value for region, value in self.by_region(potential.power_by_material).items()}
             row["power_external_w"] = potential.power_external
         heat_terms = {
             "heat_source_w": sum(row[f"power_{region}_w"] for region in self.regions),

@@ -34,6 +34,7 @@ def summary(run: RunResult) -> dict:
         "initial_impedance_ohm": et.initial_impedance,
         **protocol_summary(run),
         **impedance_summary(rows, et.initial_impedance, et.rf_end_s),
+        **impedance_split(rows, et.rf_end_s),
         "max_power_error": et.max_power_error,
         **transmurality(damage["depth_mm"], run.scenario.domain.tissue_thickness_mm),
         "wall_backing": run.scenario.domain.backing,
@@ -162,6 +163,21 @@ def impedance_summary(rows: list[dict[str, float]], initial: float, rf_duration_
         "impedance_rf_end_ohm": end,
         "impedance_drop_rf_ohm": initial - end,
     }
+
+
+def impedance_split(rows: list[dict[str, float]], rf_duration_s: float) -> dict:
+    """Where the impedance comes from: at the first step with current, each region's P_region/I²
+    and the outside's (they add up to R_sys); at the last, each region's part of the drop from the
+    first (the lead-field theorem, rfasim.physics.electrical; positive: it fell). NaN without
+    current."""
+    regions = [key.removeprefix("impedance_change_").removesuffix("_ohm") for key in rows[0] if key.startswith("impedance_change_")]
+    driven = [row for row in rows if row["time_s"] <= rf_duration_s + 1e-9 and row["current_a"] > 0]
+    start, drop = dict.fromkeys([*regions, "external"], math.nan), dict.fromkeys(regions, math.nan)
+    if driven:
+        first, last = driven[0], driven[-1]
+        start = {region: first[f"power_{region}_w"] / first["current_a"] ** 2 for region in start}
+        drop = {region: -last[f"impedance_change_{region}_ohm"] for region in drop}
+    return {"impedance_by_region_ohm": start, "impedance_drop_by_region_ohm": drop}
 
 
 def transmurality(depth_mm: float, thickness_mm: float) -> dict:
