@@ -477,11 +477,15 @@ def test_the_profiles_offset_the_forward_rate_by_the_calibrated_value_or_not_at_
     assert "calibrated_forward_offset_c" in config_error(overrides={"cell_death": {"calibrated_forward_offset_c": 25.0}})
 
 
-def test_wall_layers_take_the_factorisation_flow_solver():
-    """The block preconditioner does not converge on the thin layer elements: "auto" picks the
-    factorisation with layers, and "block" with layers is refused in one line."""
+def test_wall_layers_take_the_block_solver_unless_the_viscous_length_is_the_volume_one():
+    """With τ_M's viscous length the volume one, the block preconditioner does not converge on the
+    thin layer elements: "auto" picks the factorisation with layers then, and "block" with layers
+    is refused in one line; with the default smallest height "auto" is the block solver."""
     assert build_scenario().flow.linear_solver_for(0) == "block"
     layered = build_scenario(overrides={"mesh": {"wall_layer_count": 4}})
-    assert layered.flow.linear_solver_for(layered.mesh.wall_layer_count) == "factorization"
-    with pytest.raises(ConfigError, match="mesh.wall_layer_count > 0 needs flow.linear_solver"):
-        build_scenario(overrides={"mesh": {"wall_layer_count": 4}, "flow": {"linear_solver": "block"}})
+    assert layered.flow.linear_solver_for(layered.mesh.wall_layer_count) == "block"
+    volume = build_scenario(overrides={"mesh": {"wall_layer_count": 4}, "flow": {"viscous_stabilisation_length": "volume"}})
+    assert volume.flow.linear_solver_for(volume.mesh.wall_layer_count) == "factorization"
+    with pytest.raises(ConfigError, match="mesh.wall_layer_count > 0 with flow.viscous_stabilisation_length"):
+        build_scenario(overrides={"mesh": {"wall_layer_count": 4},
+                                  "flow": {"linear_solver": "block", "viscous_stabilisation_length": "volume"}})

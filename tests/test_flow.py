@@ -153,16 +153,18 @@ def _box(maxh: float = 0.25) -> ng.Mesh:
     return ng.Mesh(OCCGeometry(box).GenerateMesh(maxh=maxh))
 
 
-def test_vectorised_assembly_equals_the_symbolic_forms_on_affine_elements():
-    """Same operator and right-hand side (constant wind: τ is the same per element)."""
+@pytest.mark.parametrize("viscous_length", ["min_height", "volume"])
+def test_vectorised_assembly_equals_the_symbolic_forms_on_affine_elements(viscous_length):
+    """Same operator and right-hand side (constant wind: τ is the same per element), with either
+    viscous length of τ_M."""
     mesh = _box()
-    ns = StabilisedNavierStokes(mesh, 1e-2, "inlet|wall", "blood")
+    ns = StabilisedNavierStokes(mesh, 1e-2, "inlet|wall", "blood", settings=FlowSolverSettings(viscous_length=viscous_length))
     ns.state.components[0].Set(ng.CF((0.5, -0.2, 0.1)))
     ns.state.components[1].Set(ng.x)
     from rfasim.physics.flow.vectorised import TetP1Operator
 
     rhs = ns.state.vec.CreateVector()
-    matrix = TetP1Operator(mesh, ns.space, "blood", ns.nu).assemble(ns.state.vec, 100.0, rhs)
+    matrix = TetP1Operator(mesh, ns.space, "blood", ns.nu, viscous_length).assemble(ns.state.vec, 100.0, rhs)
     form, linear = ns._form(ns.state.components[0], 100.0, ns.state.components[0])
     form.Assemble()
     linear.Assemble()
@@ -170,6 +172,38 @@ def test_vectorised_assembly_equals_the_symbolic_forms_on_affine_elements():
     assert np.linalg.norm(a - b) < 1e-12 * np.linalg.norm(b)
     r, s = rhs.FV().NumPy(), linear.vec.FV().NumPy()
     assert np.linalg.norm(r - s) < 1e-12 * np.linalg.norm(s)
+
+
+def test_the_viscous_length_is_h_on_a_regular_tetrahedron_and_the_thickness_of_a_thin_one():
+    """rfasim.physics.flow.stabilisation: h_ν = min(h, c·h_min) is ngsolve's h = (6V)^⅓ on the
+    regular tetrahedron and c times the height of a flat one (a wall-layer element: 0.02 mm
+    over a 0.3 mm triangle, where h is ~6 thicknesses); "volume" is h everywhere."""
+    from netgen.meshing import Element3D, MeshPoint, Pnt
+    from netgen.meshing import Mesh as NetgenMesh
+
+    from rfasim.physics.flow.stabilisation import REGULAR_SIMPLEX_LENGTH_RATIO, smallest_height, viscous_length
+
+    def one_tet(corners):
+        ngmesh = NetgenMesh(dim=3)
+        ngmesh.SetMaterial(1, "blood")
+        points = [ngmesh.Add(MeshPoint(Pnt(*c))) for c in corners]
+        ngmesh.Add(Element3D(1, points))
+        return ng.Mesh(ngmesh)
+
+    def length(mesh, kind):
+        cf = viscous_length(ng.specialcf.mesh_size, smallest_height(3), 3, kind)
+        return ng.Integrate(cf, mesh) / ng.Integrate(1, mesh)
+
+    edge = 0.3
+    regular = one_tet([(0, 0, 0), (edge, 0, 0), (edge / 2, edge * 3**0.5 / 2, 0),
+                       (edge / 2, edge / (2 * 3**0.5), edge * (2 / 3) ** 0.5)])
+    h_regular = (edge**3 / 2**0.5) ** (1 / 3)  # (6V)^⅓, V = a³/(6√2)
+    assert length(regular, "min_height") == pytest.approx(h_regular, rel=1e-12)
+    assert length(regular, "volume") == pytest.approx(h_regular, rel=1e-12)
+    thickness = 0.02
+    flat = one_tet([(0, 0, 0), (edge, 0, 0), (0, edge, 0), (0.1, 0.1, thickness)])
+    assert length(flat, "min_height") == pytest.approx(REGULAR_SIMPLEX_LENGTH_RATIO[3] * thickness, rel=1e-12)
+    assert length(flat, "volume") == pytest.approx((edge**2 * thickness) ** (1 / 3), rel=1e-12)
 
 
 def _box_projection_problem():

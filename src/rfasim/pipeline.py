@@ -153,7 +153,8 @@ def flow_settings(scenario: Scenario, later_phase: bool) -> FlowSolverSettings:
     f = scenario.flow
     steps, average = (f.phase_steps, f.phase_average_steps) if later_phase else (f.steps, f.average_steps)
     return FlowSolverSettings(mode=f.solver, time_step_s=f.time_step_s, steps=steps, average_steps=average,
-                              transient_solver=f.linear_solver_for(scenario.mesh.wall_layer_count))
+                              transient_solver=f.linear_solver_for(scenario.mesh.wall_layer_count),
+                              viscous_length=f.viscous_stabilisation_length)
 
 
 def solve_flow_phases(scenario: Scenario, meshed: MeshedDomain, rates: list[float] | None = None) -> dict[float, FlowField]:

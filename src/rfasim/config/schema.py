@@ -239,8 +239,16 @@ class FlowConfig(Section):
         "auto", "the transient steps' linear solver: block: flexible GMRes with a block preconditioner (Gauss-Seidel, "
         "AMG) rebuilt every step, memory and time ~linear in the dofs; factorization: GMRes preconditioned by a reused "
         "sparse factorisation (19.6 GB at the fine mesh); both stop at the same residual (docs/flow.md, 'Linear solvers'); "
-        "auto: block, or factorization with mesh.wall_layer_count > 0 (the block preconditioner does not converge on "
-        "the thin layer elements)"
+        "auto: block, or factorization with mesh.wall_layer_count > 0 and viscous_stabilisation_length = \"volume\" "
+        "(the block preconditioner does not converge on the thin layer elements then)"
+    )
+    viscous_stabilisation_length: Literal["min_height", "volume"] = option(
+        "min_height", "the element length of the viscous limit of the momentum stabilisation τ_M "
+        "(rfasim.physics.flow.stabilisation): min_height: the smallest element height scaled to ngsolve's h on a regular "
+        "element (the wall-normal thickness in a wall layer); volume: ngsolve's h = |det J|^(1/3) (~6 layer thicknesses "
+        "in a wall layer: the heated sphere's drag 0.69 and Nu 1.24 × Whitaker's, against 0.65 and 1.14, and the block "
+        "flow solver does not converge on the layers)",
+        source="docs/flow.md, 'Stabilisation in the wall layers'",
     )
     time_step_s: float = quantity(2e-3, "s", "choose (window study, docs/flow.md)", "time step of the transient flow", gt=0)
     steps: int = option(40, "transient steps of the first irrigation phase (development + averaging)")
@@ -258,7 +266,7 @@ class FlowConfig(Section):
     def linear_solver_for(self, wall_layers: int) -> str:
         """The transient steps' linear solver that ``linear_solver`` means with ``wall_layers`` layers."""
         if self.linear_solver == "auto":
-            return "factorization" if wall_layers else "block"
+            return "factorization" if wall_layers and self.viscous_stabilisation_length == "volume" else "block"
         return self.linear_solver
 
 
@@ -685,10 +693,13 @@ class Scenario(Section):
 
     @model_validator(mode="after")
     def _layers_with_a_flow_solver_that_converges_on_them(self) -> "Scenario":
-        if self.mesh.wall_layer_count and self.flow.model == "navier_stokes" and self.flow.linear_solver == "block":
+        f = self.flow
+        if self.mesh.wall_layer_count and f.model == "navier_stokes" and f.linear_solver == "block" \
+                and f.viscous_stabilisation_length == "volume":
             raise ValueError(
-                "mesh.wall_layer_count > 0 needs flow.linear_solver = \"factorization\" or \"auto\": the block "
-                "preconditioner's FGMRes does not converge on the thin layer elements (docs/flow.md)"
+                "mesh.wall_layer_count > 0 with flow.viscous_stabilisation_length = \"volume\" needs flow.linear_solver = "
+                "\"factorization\" or \"auto\": the block preconditioner's FGMRes does not converge on the thin layer "
+                "elements then (docs/flow.md)"
             )
         return self
 

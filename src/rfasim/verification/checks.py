@@ -390,7 +390,7 @@ def deformed_mesh_at_tilt() -> list[Check]:
 
 #: the benchmark's runs: (order, maxh, cylinder h) — P2 on the docs' refined mesh, and P1 (the
 #: pipeline's stabilised order) on that mesh and one twice as fine
-NAVIER_STOKES_BENCHMARK_RUNS = ((2, 0.03, 0.005), (1, 0.03, 0.005), (1, 0.015, 0.0025))
+NAVIER_STOKES_BENCHMARK_RUNS = ((2, 0.03, 0.005), (1, 0.03, 0.005), (1, 0.015, 0.0025), (1, 0.0075, 0.00125))
 
 
 def navier_stokes_benchmark() -> list[Check]:
@@ -704,9 +704,10 @@ OPEN_FAILURES: dict[str, str] = {
                                 "smooth solutions: L2 order 0.41 (P1) and 0.33 (P2), 15 % of |T| on the finest mesh, "
                                 "against 2.5 and 3.4 for SUPG alone; the residual form reaches 2.09 (P1, pass) and "
                                 "1.65 (P2) (docs/validation.md)",
-    "navier_stokes_benchmark": "P1 (the pipeline's order): drag within 0.9 % (0.4 % on the finer mesh), but the small "
-                               "lift is +15.7 % on the docs' mesh and −1.6 % on the finer one (+13.3 % at a third, "
-                               "0.0075: not monotone); P2 within 0.6 % on both (docs/validation.md)",
+    "navier_stokes_benchmark": "P1 (the pipeline's order): drag within 0.9 % (0.2 % on the finest mesh), but the small "
+                               "lift is +29.8 %, −11.1 % and +10.5 % at maxh 0.03, 0.015, 0.0075: not monotone (with "
+                               "τ_M's viscous length the volume one +15.7, −1.6, +13.3 %: neither converges); P2 within "
+                               "1.0 % (docs/flow.md)",
     "spreading_resistance": "P1, the default order, underestimates the grounded sphere's spreading resistance by 5.9 % "
                             "(coarse) and 3.1 % (medium); behind the Robin condition by 2.6 and 1.4 %; P2 is within "
                             "0.12 % (docs/validation.md)",
@@ -719,8 +720,9 @@ OPEN_FAILURES: dict[str, str] = {
     "heated_sphere_nusselt": "at the default mesh's electrode sizes (no wall layers) the sphere's heat transfer is "
                              "12.6× (coarse) and 4.8× (medium) Acrivos & Goddard's in Stokes flow and 9.5× Whitaker's in "
                              "the pipeline's flow (23× with the configured shock capturing); with 4 wall layers and no "
-                             "shock capturing the heat scheme is within 4 % in Stokes flow, and +27 % of Whitaker's in "
-                             "the Navier–Stokes flow (drag coefficient 0.69 against ~0.55: the flow is not converged); "
+                             "shock capturing the heat scheme is within 4 % in Stokes flow, and +14 % of Whitaker's in "
+                             "the Navier–Stokes flow (drag coefficient 0.65 against ~0.54: the flow is not converged; "
+                             "+24 % and 0.69 with τ_M's viscous length the volume one, flow.viscous_stabilisation_length); "
                              "netgen's layers on the catheter invert when curved or fail to mesh from 60° tilt; the wall "
                              "refinement that meshes at every tilt (mesh.wall_refinement_levels) gives 2.5× (1 level) "
                              "and 1.4× (2 levels) in Stokes flow, 6.3× in the Navier–Stokes flow with 1 level "

@@ -12,6 +12,7 @@ import numpy as np
 from rfasim.physics.fem import ReusedFactorization, SuperLUInverse, free_mask
 from rfasim.physics.flow.block_solver import BlockPreconditionedSolver
 from rfasim.physics.flow.settings import FlowSolverSettings
+from rfasim.physics.flow.stabilisation import smallest_height, viscous_length
 from rfasim.physics.flow.vectorised import TetP1Operator
 
 
@@ -58,14 +59,15 @@ class StabilisedNavierStokes:
         (u, p), (v, q) = self.space.TnT()
         nu = self.nu
         h = ng.specialcf.mesh_size
+        dim = self.mesh.dim
+        h_nu = viscous_length(h, smallest_height(dim), dim, self.settings.viscous_length)
         speed = ng.sqrt(ng.InnerProduct(wind, wind) + 1e-30)
-        tau_m = 1 / ng.sqrt((2 * inv_dt) ** 2 + (2 * speed / h) ** 2 + 9 * (4 * nu / h**2) ** 2)
+        tau_m = 1 / ng.sqrt((2 * inv_dt) ** 2 + (2 * speed / h) ** 2 + 9 * (4 * nu / h_nu**2) ** 2)
         tau_c = h**2 / (6 * tau_m)
         conv = lambda f: ng.grad(f) * wind  # noqa: E731  (w·∇)f
         residual = inv_dt * u + conv(u) + ng.grad(p)
         if self.order > 1:
             hesse = u.Operator("hesse")
-            dim = self.mesh.dim
             residual = residual - nu * ng.CF(tuple(sum(hesse[i, j * dim + j] for j in range(dim)) for i in range(dim)))
         test = conv(v) + ng.grad(q)
         form = ng.BilinearForm(self.space)
@@ -96,7 +98,7 @@ class StabilisedNavierStokes:
         start = time.perf_counter()
         if self._system is None:
             if self.settings.assembly == "vectorised" and self.mesh.dim == 3 and self.order == 1 and self.definedon:
-                self._system = TetP1Operator(self.mesh, self.space, self.definedon, self.nu)
+                self._system = TetP1Operator(self.mesh, self.space, self.definedon, self.nu, self.settings.viscous_length)
             else:
                 self._system = self._form(self.state.components[0], self._inv_dt, self.state.components[0])
         if isinstance(self._system, TetP1Operator):

@@ -53,6 +53,11 @@ class FlowSolverSettings:
     #: ``transient_block_max_iterations`` iterations per step
     transient_solver: Literal["factorization", "block"] = "factorization"
     transient_block_max_iterations: int = 100
+    #: the element length of τ_M's viscous limit 9(4ν/h²)²: "min_height", min(h, c·h_min) with h_min
+    #: the element's smallest height and c = h/h_min of the regular simplex (ngsolve's h there, the
+    #: wall-normal thickness in a wall layer); "volume", ngsolve's h = |det J|^(1/d) (several layer
+    #: thicknesses in a wall layer; docs/flow.md, "Stabilisation in the wall layers")
+    viscous_length: Literal["min_height", "volume"] = "min_height"
     projection: Literal["hybrid", "mixed"] = "hybrid"  # RT0 projection solver (same solution)
     #: transient_mean: ball around the tip centre of the diagnostic mean_window_change_tip
     #: (the electrode and its near wake)

@@ -9,6 +9,7 @@ import numpy as np
 
 from rfasim.geometry.meshing import vertex_positions
 from rfasim.physics.fem import entry_positions
+from rfasim.physics.flow.stabilisation import viscous_length
 
 
 class TetP1Operator:
@@ -22,7 +23,7 @@ class TetP1Operator:
     with the wind at the element centroid. Mass, convection and SUPG integrals of products of
     P1 functions are exact."""
 
-    def __init__(self, mesh: ng.Mesh, space: ng.FESpace, definedon: str, nu: float):
+    def __init__(self, mesh: ng.Mesh, space: ng.FESpace, definedon: str, nu: float, viscous_length_kind: str = "min_height"):
         ngmesh = mesh.ngmesh
         elements = ngmesh.Elements3D().NumPy()
         materials = set(definedon.split("|"))
@@ -39,6 +40,7 @@ class TetP1Operator:
         self.grads = grads
         self.volume = np.abs(det) / 6
         self.h = np.abs(det) ** (1 / 3)  # ngsolve's specialcf.mesh_size on a tetrahedron
+        self.h_nu = viscous_length(self.h, 1 / np.linalg.norm(grads, axis=2).max(axis=1), 3, viscous_length_kind)
         scalar_ndof = space.components[0].ndof // 3
         self.scalar_ndof = scalar_ndof
         dofs = np.concatenate([nodes + c * scalar_ndof for c in range(4)], axis=1)  # (ne, 16): u_x, u_y, u_z, p
@@ -63,12 +65,12 @@ class TetP1Operator:
     def _element_matrices(self, wind: np.ndarray, inv_dt: float, elements: slice = slice(None)):
         """(ne, 16, 16) element matrices [test, trial] of the operator and (ne, 16, 12) of its
         time part (the right-hand side is that times the previous velocity), for ``elements``."""
-        g, vol, h, nu = self.grads[elements], self.volume[elements], self.h[elements], self.nu
+        g, vol, h, h_nu, nu = self.grads[elements], self.volume[elements], self.h[elements], self.h_nu[elements], self.nu
         ne = len(vol)
         w = wind  # (ne, 4, 3) nodal wind
         centre = w.mean(axis=1)
         speed = np.sqrt((centre**2).sum(axis=1))
-        tau_m = 1 / np.sqrt((2 * inv_dt) ** 2 + (2 * speed / h) ** 2 + 9 * (4 * nu / h**2) ** 2)
+        tau_m = 1 / np.sqrt((2 * inv_dt) ** 2 + (2 * speed / h) ** 2 + 9 * (4 * nu / h_nu**2) ** 2)
         tau_c = h**2 / (6 * tau_m)
         mass = vol[:, None, None] * self.mass_hat  # ∫ φ_i φ_j
         wg = w @ g.transpose(0, 2, 1)  # [k, j] = w_k · ∇φ_j
