@@ -31,10 +31,9 @@ from rfasim.physics.celldeath import replay, step_state
 from rfasim.physics.electrothermal import ElectroThermal, ElectroThermalResult, SolverDivergence, cell_death_model, protocol_steps
 from rfasim.physics.flow import FlowField, FlowSolverSettings, IrrigationFlow, MomentumSolveError
 
-#: what a stage raises when it cannot deliver a converged, finite state (the CLI exits 3)
-#: what a stage raises when it cannot make its artefact from this scenario: the run stops, and
-#: nothing downstream may use it
+#: what the mesh stages raise when they cannot mesh the scenario as configured
 MESH_FAILURES = (DeformedMeshError, MeshGenerationError, WallLayerError)
+#: what a stage raises when it cannot deliver a converged, finite state or its mesh (the CLI exits 3)
 STAGE_FAILURES = (SolverDivergence, ContactDivergence, *MESH_FAILURES)
 
 

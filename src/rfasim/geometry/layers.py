@@ -208,13 +208,13 @@ def _stack_geometry(points: np.ndarray, fluid: np.ndarray, walls: _Walls, thickn
         shift = (reach * scale)[:, None] * growth
         push = np.zeros((count, 3))
         push[free] = weight[:, None] * shift[nearest_wall[free]]
+        pusher = np.where(np.any(push != 0, axis=1), nearest_wall, -1)
         squeezed = np.zeros(count, dtype=bool)
         flattened = fluid[signed_volumes(points + shift + push, fluid) / before < MIN_KEPT_VOLUME]
         squeezed[flattened.ravel()] = True
         # one flattened only by the push of other vertices' stacks: those stacks are thinned
-        stuck = flattened[~(scale[flattened] > 0).any(axis=1)].ravel()
-        pushers = nearest_wall[stuck[np.any(push[stuck] != 0, axis=1)]]
-        squeezed[pushers] = True
+        pushers = pusher[flattened[~(scale[flattened] > 0).any(axis=1)].ravel()]
+        squeezed[pushers[pushers >= 0]] = True
         # the layer tetrahedra that do not collapse (an unstacked vertex is the same point at every level)
         distinct = np.where(scale[vertex] > 0, vertex * (layers + 1) + level, vertex * (layers + 1))
         distinct.sort(axis=1)
@@ -223,7 +223,6 @@ def _stack_geometry(points: np.ndarray, fluid: np.ndarray, walls: _Walls, thickn
         squeezed[vertex[kept & (volumes * sign <= 0)].ravel()] = True
         squeezed &= scale > 0
         if not squeezed.any():
-            pusher = np.where(np.any(push != 0, axis=1), nearest_wall, -1)
             return _Stacks(shift, push, pusher, scale, vertex[kept], level[kept], sign[kept])
         scale[squeezed] = np.where(scale[squeezed] * 0.5 < MIN_SCALE, 0.0, scale[squeezed] * 0.5)
     raise WallLayerError(f"wall layers: the stacks could not be thinned enough in {MAX_THINNING} halvings to keep "

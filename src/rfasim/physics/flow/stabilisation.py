@@ -4,8 +4,8 @@
 
 with h = |det J|^(1/d) (ngsolve's ``specialcf.mesh_size``) and h_ν the length of the viscous
 limit. In a wall layer (rfasim.geometry.layers: 0.02 mm thick, 0.3 mm wide) h is ~6 layer
-thicknesses, so with h_ν = h the viscous limit, which governs there, is ~36× too weak, τ_M too
-large, and the PSPG/SUPG terms smear the boundary layer (the heated sphere's drag 0.69 against
+thicknesses, so with h_ν = h the viscous limit, which governs there, is ~6⁴ ≈ 1300× too weak,
+τ_M up to ~36× too large, and the PSPG/SUPG terms smear the boundary layer (the heated sphere's drag 0.69 against
 0.65 with h_ν = c·h_min, Nu/Nu_Whitaker 1.24 against 1.14), and the block preconditioner's
 FGMRes does not converge on the layers (docs/flow.md, "Stabilisation in the wall layers").
 h_ν = min(h, c·h_min), h_min the smallest height and c = h/h_min of the regular simplex, is the

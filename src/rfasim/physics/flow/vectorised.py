@@ -23,7 +23,7 @@ class TetP1Operator:
     with the wind at the element centroid. Mass, convection and SUPG integrals of products of
     P1 functions are exact."""
 
-    def __init__(self, mesh: ng.Mesh, space: ng.FESpace, definedon: str, nu: float, viscous_length_kind: str = "min_height"):
+    def __init__(self, mesh: ng.Mesh, space: ng.FESpace, definedon: str, nu: float, viscous_length_kind: str):
         ngmesh = mesh.ngmesh
         elements = ngmesh.Elements3D().NumPy()
         materials = set(definedon.split("|"))
