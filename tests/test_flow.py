@@ -217,15 +217,18 @@ def _box_projection_problem():
     return mesh, fluxes, ng.CF((1 + ng.y, ng.z * ng.x, ng.sin(3 * ng.x)))
 
 
-def test_hybrid_projection_equals_the_mixed_one():
-    """Hybridised RT0 projection (condensed, sparse Cholesky) = the RT0/P0 saddle point."""
+@pytest.mark.parametrize("order", [0, 1])
+def test_hybrid_projection_equals_the_mixed_one(order):
+    """Hybridised RT0 solve (condensed, sparse Cholesky) = the RT0/P0 saddle point, for the RT0
+    projection and for BDM1's RT0 correction δ."""
     mesh, fluxes, velocity = _box_projection_problem()
     flux_space = ng.HDiv(mesh, order=0, RT=True, definedon="blood")
     inflow = ng.GridFunction(flux_space)
     for dof, value in fluxes.items():
         inflow.vec[dof] = value
     timings = {}
-    fields = {m: divergence_free_projection(mesh, velocity, fluxes, "wall", definedon="blood", method=m, timings=timings)
+    fields = {m: divergence_free_projection(mesh, velocity, fluxes, "wall", definedon="blood", method=m, timings=timings,
+                                            order=order)
               for m in ("mixed", "hybrid")}
     assert timings["projection_fallback_to_mixed"] == 0.0
     a, b = (fields[m].vec.FV().NumPy() for m in ("hybrid", "mixed"))
@@ -233,6 +236,44 @@ def test_hybrid_projection_equals_the_mixed_one():
     n = ng.specialcf.normal(3)
     out = ng.Integrate(fields["hybrid"] * n, mesh, definedon=mesh.Boundaries("outlet"))
     assert out == pytest.approx(ng.Integrate(inflow * n, mesh, definedon=mesh.Boundaries("inlet")) * -1, rel=1e-10)
+
+
+def test_the_bdm1_velocity_is_divergence_free_with_the_prescribed_fluxes():
+    """The BDM1 velocity of a divergent field: every element's net outflux vanishes, each inlet
+    face carries its prescribed flux and the outlet the whole inflow, as with RT0."""
+    mesh, fluxes, velocity = _box_projection_problem()
+    flux_space = ng.HDiv(mesh, order=0, RT=True, definedon="blood")
+    inflow = ng.GridFunction(flux_space)
+    for dof, value in fluxes.items():
+        inflow.vec[dof] = value
+    fields = {order: divergence_free_projection(mesh, velocity, fluxes, "wall", definedon="blood", order=order)
+              for order in (0, 1)}
+    bdm1 = fields[1]
+    n = ng.specialcf.normal(3)
+    net = ng.Integrate(ng.div(bdm1), mesh, element_wise=True).NumPy()
+    inlet_flux = ng.Integrate(inflow * n, mesh, definedon=mesh.Boundaries("inlet"))
+    assert np.abs(net).max() < 1e-12 * abs(inlet_flux)
+    for field in (bdm1, fields[0]):  # face by face, the same flux as the RT0 projection
+        assert ng.Integrate(field * n, mesh, definedon=mesh.Boundaries("outlet")) == pytest.approx(-inlet_flux, rel=1e-10)
+    by_face = ng.Integrate((bdm1 - inflow) * n, mesh, ng.BND, definedon=mesh.Boundaries("inlet"), element_wise=True).NumPy()
+    assert np.abs(by_face).max() < 1e-12 * abs(inlet_flux)
+
+
+def test_bdm1_keeps_a_shear_flow_at_its_wall_and_rt0_slips():
+    """w = (y, 0, 0) is divergence-free, tangential to every wall and zero at y = 0: BDM1 holds it,
+    so its projection (inlet and outlet do-nothing) returns it; RT0 (a + b x per element) cannot,
+    and slips at the wall y = 0 by about half the first element's velocity."""
+    mesh = _box()
+    shear = ng.CF((ng.y, 0, 0))
+    wall_points = [mesh(x, 0.0, z) for x in (0.3, 0.5, 0.7) for z in (0.3, 0.5, 0.7)]
+    results = {}
+    for order in (0, 1):
+        field = divergence_free_projection(mesh, shear, {}, "wall", definedon="blood", order=order)
+        error = np.sqrt(ng.Integrate((field - shear) ** 2, mesh))
+        slip = max(float(np.linalg.norm(field(point))) for point in wall_points)
+        results[order] = error, slip
+    assert results[1][0] < 1e-9 and results[1][1] < 1e-9
+    assert results[0][0] > 1e-2 and results[0][1] > 1e-2
 
 
 def test_a_hybrid_projection_that_loses_mass_is_redone_mixed(monkeypatch):
@@ -244,11 +285,11 @@ def test_a_hybrid_projection_that_loses_mass_is_redone_mixed(monkeypatch):
     projection = DivergenceFreeProjection(mesh, "wall", definedon="blood", method="hybrid")
     solve = projection._hybrid
 
-    def leaking(*args):
-        assembled = solve(*args)
-        values = np.abs(args[-1].vec.FV().NumPy())
+    def leaking(velocity, normal_flux_dofs, prescribed, refactor, projected, base):
+        assembled = solve(velocity, normal_flux_dofs, prescribed, refactor, projected, base)
+        values = np.abs(projected.vec.FV().NumPy())
         values[list(fluxes)] = 0
-        args[-1].vec[int(np.argmax(values))] *= 1 + 1e-6  # the largest flux not prescribed
+        projected.vec[int(np.argmax(values))] *= 1 + 1e-6  # the largest flux not prescribed
         return assembled
 
     monkeypatch.setattr(projection, "_hybrid", leaking)

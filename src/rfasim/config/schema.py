@@ -250,6 +250,14 @@ class FlowConfig(Section):
         "flow solver does not converge on the layers)",
         source="docs/flow.md, 'Stabilisation in the wall layers'",
     )
+    advecting_velocity_space: Literal["RT0", "BDM1"] = option(
+        "BDM1", "the H(div) space of the divergence-free velocity that advects heat (rfasim.physics.flow.projection): "
+        "RT0, the L2 projection of the flow's P1 solution, slips at the no-slip walls by about the velocity half an "
+        "element out (the heated sphere's Nusselt number 1.14 × Whitaker's at the pipeline's mesh); BDM1, the P1 "
+        "solution itself plus the least RT0 correction of its divergence (one more solve with the RT0 projection's "
+        "factorisation), keeps the walls up to that correction (1.07 ×; the default since 2026-12-24)",
+        source="docs/flow.md, 'The advecting velocity at the walls'",
+    )
     time_step_s: float = quantity(2e-3, "s", "choose (window study, docs/flow.md)", "time step of the transient flow", gt=0)
     steps: int = option(40, "transient steps of the first irrigation phase (development + averaging)")
     average_steps: int = option(20, "the last this many steps are averaged")

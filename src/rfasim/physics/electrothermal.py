@@ -226,7 +226,7 @@ class ElectroThermal:
         self.mesh = mesh
         self.scenario = scenario
         self.flow = flow or {}
-        self.advecting = AdvectingVelocity(mesh) if self.flow else None
+        self.advecting = AdvectingVelocity(mesh, next(iter(self.flow.values())).velocity.space) if self.flow else None
         order = scenario.mesh.element_order
         laws = laws_by_subdomain(scenario)
 

@@ -221,10 +221,11 @@ def power_balance() -> list[Check]:
     return power_balance_checks(ElectroThermal(generate_mesh(scenario).mesh, scenario), scenario)
 
 
-def mass_balance_checks(diagnostics: dict, rate: float) -> list[Check]:
-    """The divergence-free (RT0) projection makes the pore outflow equal the set irrigation rate
-    [mL/min] and the chamber's outflow equal its inflow (flow diagnostics of one phase)."""
-    section = f"Blood flow: mass balance at {rate:g} mL/min (coarse catheter mesh)"
+def mass_balance_checks(diagnostics: dict, rate: float, space: str = "RT0") -> list[Check]:
+    """The divergence-free advecting velocity (``space``: RT0 or BDM1) makes the pore outflow
+    equal the set irrigation rate [mL/min] and the chamber's outflow equal its inflow (flow
+    diagnostics of one phase)."""
+    section = f"Blood flow: mass balance at {rate:g} mL/min (coarse catheter mesh, {space} advecting velocity)"
     return [
         Check(section, "pore outflow", diagnostics["irrigation_flux_ml_min"], rate, 0.01, "within relative", "mL/min",
               "set irrigation rate (paper §2.6); tolerance of issue 4"),
@@ -235,17 +236,19 @@ def mass_balance_checks(diagnostics: dict, rate: float) -> list[Check]:
 
 def mass_balance() -> list[Check]:
     """Blood flow with saline irrigation at 17 and 2 mL/min on the coarse catheter mesh (3 Picard
-    steps: mass conservation comes from the divergence-free RT0 projection, not from converging
-    the momentum): the pore outflow must equal the set irrigation rate and the chamber's
-    outflow its inflow."""
+    steps: mass conservation comes from the divergence-free RT0 or BDM1 velocity, not from
+    converging the momentum): the pore outflow must equal the set irrigation rate and the
+    chamber's outflow its inflow."""
     from rfasim.geometry.meshing import generate_mesh
     from rfasim.physics.flow import FlowSolverSettings, solve_flow
 
     scenario = coarse_scenario()
     meshed = generate_mesh(scenario)
-    settings = FlowSolverSettings(max_iterations=3)
-    return [check for rate in (17.0, 2.0)
-            for check in mass_balance_checks(solve_flow(meshed.mesh, scenario, meshed, rate, settings=settings).diagnostics, rate)]
+    from rfasim.physics.flow.projection import ADVECTING_SPACES
+
+    return [check for order, space in ADVECTING_SPACES.items() for rate in (17.0, 2.0)
+            for check in mass_balance_checks(solve_flow(meshed.mesh, scenario, meshed, rate, settings=FlowSolverSettings(
+                max_iterations=3, projection_order=order)).diagnostics, rate, space)]
 
 
 def hertz_contact() -> list[Check]:
@@ -468,13 +471,15 @@ def heated_sphere_nusselt() -> list[Check]:
     alone), and in the pipeline's time-mean Navier–Stokes flow against Whitaker's correlation;
     on the coarse and medium presets' electrode sizes, with and without FLAT_PLATE_LAYER_COUNT
     wall layers on the sphere or one or two levels of wall refinement (mesh.wall_refinement_levels),
-    with the shock capturing in the blood and without it (thermal.shock_capturing_region)."""
+    with the shock capturing in the blood and without it (thermal.shock_capturing_region); with the
+    layers, for both advecting velocities (flow.advecting_velocity_space: RT0, BDM1)."""
     from rfasim.config import build_scenario
     from rfasim.verification import sphere
 
-    def variant(preset: str, layers: int, region: str = "channel", refinement: int = 0):
+    def variant(preset: str, layers: int, region: str = "channel", refinement: int = 0, space: str = "RT0"):
         return build_scenario(overrides={"mesh": {"resolution": preset, "wall_layer_count": layers, "wall_refinement_levels": refinement},
-                                         "thermal": {"shock_capturing_region": region}})
+                                         "thermal": {"shock_capturing_region": region},
+                                         "flow": {"advecting_velocity_space": space}})
 
     def describe(scenario, elements: int) -> str:
         m = scenario.mesh
@@ -498,12 +503,13 @@ def heated_sphere_nusselt() -> list[Check]:
                                 NUSSELT_TOLERANCE, "within relative", "", source))
     section = "Convective heat transfer: heated sphere, the pipeline's Navier–Stokes flow"
     source = "Whitaker 1972: 2 + (0.4 Re^½ + 0.06 Re^⅔) Pr^0.4"
-    for layers, refinement in ((0, 0), (FLAT_PLATE_LAYER_COUNT, 0), (0, 1)):
-        run = sphere.heated_sphere(variant("medium", layers, refinement=refinement))
+    for layers, refinement, space in ((0, 0, "RT0"), (FLAT_PLATE_LAYER_COUNT, 0, "RT0"), (FLAT_PLATE_LAYER_COUNT, 0, "BDM1"),
+                                      (0, 1, "RT0")):
+        run = sphere.heated_sphere(variant("medium", layers, refinement=refinement, space=space))
         for region, result in run.results.items():
-            scenario = variant("medium", layers, region, refinement)
-            checks.append(Check(section, f"Nu / Nu_ref, {describe(scenario, run.elements)}, drag coefficient "
-                                f"{run.flow['drag_coefficient']:.2f}", result.ratio, 1.0,
+            scenario = variant("medium", layers, region, refinement, space)
+            checks.append(Check(section, f"Nu / Nu_ref, {describe(scenario, run.elements)}, {space} advecting velocity, "
+                                f"drag coefficient {run.flow['drag_coefficient']:.2f}", result.ratio, 1.0,
                                 NUSSELT_TOLERANCE, "within relative", "", source))
     return checks
 

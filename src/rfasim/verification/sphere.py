@@ -153,7 +153,7 @@ def _boundary_face_dofs(mesh: ng.Mesh, space: ng.FESpace, boundary: str) -> list
 
 @dataclass
 class SphereFlow:
-    velocity: ng.GridFunction  # RT0, the time mean projected (advects heat)
+    velocity: ng.GridFunction  # RT0 or BDM1, the time mean projected (advects heat)
     velocity_h1: ng.GridFunction  # the P1 time mean
     diagnostics: dict[str, float] = field(default_factory=dict)
 
@@ -161,7 +161,7 @@ class SphereFlow:
 def sphere_flow(mesh: ng.Mesh, scenario: Scenario, settings: FlowSolverSettings) -> SphereFlow:
     """The time-mean flow of the scenario's window (``settings.mode = "transient_mean"``) from
     the uniform stream, with the pipeline's linear solver (SuperLU reused as GMRes
-    preconditioner), then its RT0 projection with the inflow face's flux prescribed."""
+    preconditioner), then its projection (settings.projection_order: RT0 or BDM1) with the inflow face's flux prescribed."""
     f = scenario.flow
     speed = f.blood_velocity_m_s
     start = time.perf_counter()
@@ -186,12 +186,15 @@ def sphere_flow(mesh: ng.Mesh, scenario: Scenario, settings: FlowSolverSettings)
     uniform = ng.GridFunction(flux_space)
     uniform.Set(stream, ng.BND, definedon=mesh.Boundaries("inflow"))
     fluxes = {d: uniform.vec[d] for d in _boundary_face_dofs(mesh, flux_space, "inflow")}
-    velocity = DivergenceFreeProjection(mesh, "sphere|lateral", FLUID)(ns.state.components[0], fluxes)
+    projection_timings: dict[str, float] = {}
+    velocity = DivergenceFreeProjection(mesh, "sphere|lateral", FLUID, order=settings.projection_order)(
+        ns.state.components[0], fluxes, timings=projection_timings)
     velocity_h1 = ng.GridFunction(ns.space.components[0], "velocity_p1")
     velocity_h1.vec.data = ns.state.components[0].vec
     n = ng.specialcf.normal(3)
     diagnostics = {
         **{k: float(v) for k, v in info.items()},
+        **projection_timings,
         "momentum_dofs": float(ns.space.ndof),
         "momentum_wall_s": momentum_s,
         "projection_wall_s": time.perf_counter() - projection_start,

@@ -1,21 +1,22 @@
-"""The one RT0 field that advects heat, switched between irrigation phases."""
+"""The one H(div) field that advects heat, switched between irrigation phases."""
 
 from __future__ import annotations
 
 
 import ngsolve as ng
 
-from rfasim.physics.flow.settings import FLUID, FlowField
+from rfasim.physics.flow.settings import FlowField
 from rfasim.physics.flow.irrigation import inlet_speed_space
 
 
 class AdvectingVelocity:
-    """One RT0 field for the heat solver whose values are switched between irrigation phases:
-    pass :attr:`field` as ``velocity`` to HeatSolver once, then :meth:`assign` a FlowField
-    (or None for still blood) whenever the phase changes."""
+    """One field of the flow stage's H(div) space (``space``, that of every FlowField's
+    velocity) for the heat solver, whose values are switched between irrigation phases: pass
+    :attr:`field` as ``velocity`` to HeatSolver once, then :meth:`assign` a FlowField (or None
+    for still blood) whenever the phase changes."""
 
-    def __init__(self, mesh: ng.Mesh):
-        self.field = ng.GridFunction(ng.HDiv(mesh, order=0, RT=True, definedon=FLUID), "velocity")
+    def __init__(self, mesh: ng.Mesh, space: ng.FESpace):
+        self.field = ng.GridFunction(space, "velocity")
         #: the normal speed of the saline entering the channel (for the heat solver's inflow condition)
         self.inlet_speed = ng.GridFunction(inlet_speed_space(mesh), "inlet_speed")
 

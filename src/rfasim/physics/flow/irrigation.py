@@ -115,7 +115,8 @@ class IrrigationFlow:
         for dof in np.concatenate([held + c * self.scalar_ndof for c in range(3)]):
             ns.freedofs[int(dof)] = False
         self._transient_solver: ReusedFactorization | BlockPreconditionedSolver | None = None
-        self.projection = DivergenceFreeProjection(mesh, "|".join(NO_SLIP), method=settings.projection)
+        self.projection = DivergenceFreeProjection(mesh, "|".join(NO_SLIP), method=settings.projection,
+                                                   order=settings.projection_order)
 
     def _transient_linear_solver(self, settings: FlowSolverSettings) -> ReusedFactorization | BlockPreconditionedSolver | None:
         if self._transient_solver is None:
@@ -165,7 +166,7 @@ class IrrigationFlow:
             raise ValueError(f"unknown flow mode {settings.mode!r}")
         momentum_s = time.perf_counter() - start - setup_s
 
-        # --- divergence-free RT0 projection with exact boundary fluxes
+        # --- divergence-free H(div) projection with exact boundary fluxes
         projection_start = time.perf_counter()
         flux_space = ng.HDiv(mesh, order=0, RT=True, definedon=FLUID)
         fluxes = _prescribed_fluxes(mesh, flux_space, profile, rate, self.axis, self.inflow_speed, self.blocked)
@@ -184,7 +185,7 @@ class IrrigationFlow:
             "flow_reynolds_catheter": catheter_reynolds(self.scenario),
             "irrigation_set_ml_min": irrigation_ml_min,
             "velocity_dofs": float(ns.space.ndof),
-            "projection_dofs": float(flux_space.ndof),
+            "projection_dofs": float(self.projection.flux_space.ndof),
             "setup_wall_s": setup_s,
             "momentum_wall_s": momentum_s,
             **{f"momentum_{k}": v for k, v in ns.timings.items()},

@@ -1,4 +1,6 @@
-"""Conservative L2 projection of a velocity onto the divergence-free RT0 fields (hybridised)."""
+"""Conservative divergence-free H(div) velocity from a P1 one: the L2 projection onto the
+divergence-free RT0 fields (hybridised), or the BDM1 field of the velocity with the least RT0
+correction of its divergence."""
 
 from __future__ import annotations
 
@@ -27,14 +29,34 @@ class DivergenceFreeProjection:
     element inverted at face integration points breaks its conservation, the projection is the
     saddle point's from then on (``fallback``). The matrix and its factorisation depend
     only on which faces carry a prescribed flux, so they are built once and reused by every
-    projection with the same prescribed faces (the irrigation phases)."""
+    projection with the same prescribed faces (the irrigation phases).
 
-    def __init__(self, mesh: ng.Mesh, wall: str, definedon: str = FLUID, method: str = "hybrid"):
+    ``order=1`` (BDM1): an RT0 field is a + b x in each element, so its tangential part is about
+    the element's mean and at a no-slip wall it slips by about the velocity half an element
+    out. BDM1 (full P1 per element, normal-continuous) holds every P1 field, so the result is
+    w = Πu + δ: Πu the BDM1 interpolant of the velocity u (u itself for a P1 u on straight
+    elements) and δ the least RT0 field (in L2) with div δ = −div Πu, zero flux through the
+    walls and the prescribed flux over each prescribed face, where Πu's dofs are zeroed (so that
+    the normal flux is zero on the walls, and constant on the prescribed faces, as the heat's
+    inflow condition has it): the same
+    hybrid system with another right-hand side. w is divergence-free, carries the same face
+    fluxes as the RT0 projection, and departs from u only by δ, which is as small as u's
+    divergence (the heated sphere's Nusselt number in the pipeline's flow: 1.14 × Whitaker's
+    with RT0, 1.07 × with BDM1; docs/flow.md, "The advecting velocity at the walls"). δ comes
+    from the same hybrid or mixed RT0 system as the RT0 projection, with another right-hand side
+    (and the same fallback)."""
+
+    def __init__(self, mesh: ng.Mesh, wall: str, definedon: str = FLUID, method: str = "hybrid", order: int = 0):
         if method not in ("mixed", "hybrid"):
             raise ValueError(f"unknown projection method {method!r}")
-        self.mesh, self.wall, self.definedon, self.method = mesh, wall, definedon, method
+        if order not in ADVECTING_SPACES:
+            raise ValueError(f"projection order must be one of {sorted(ADVECTING_SPACES)}, not {order!r}")
+        self.mesh, self.wall, self.definedon, self.method, self.order = mesh, wall, definedon, method, order
         self.flux_space = ng.HDiv(mesh, order=0, RT=True, dirichlet=wall, definedon=definedon)
+        #: the space of the result: RT0 (``flux_space``) or BDM1
+        self.velocity_space = self.flux_space if order == 0 else advecting_space(mesh, order, definedon)
         self._prescribed_faces: frozenset[int] | None = None
+        self._face_dofs_of: tuple[frozenset[int] | None, np.ndarray | None] = (None, None)  # (faces, _held_face_dofs)
         self._inverse = None
         self.fallback = False  # whether the hybrid solve failed its conservation check
 
@@ -44,17 +66,25 @@ class DivergenceFreeProjection:
         prescribed_faces = frozenset(normal_flux_dofs)
         refactor = prescribed_faces != self._prescribed_faces
         projected = ng.GridFunction(self.flux_space, "velocity")
+        target, base = velocity, None
+        if self.order > 0:  # the RT0 solve finds δ for the interpolant Πu (class doc)
+            target, base = ng.CF((0.0,) * self.mesh.dim), ng.GridFunction(self.velocity_space, "velocity")
+            base.Set(velocity)
+            # the walls' and prescribed faces' normal flux is δ's alone: zero on the walls, and
+            # constant on the prescribed faces, as the heat's inflow condition has it
+            base.vec.FV().NumPy()[self._held_face_dofs(prescribed_faces)] = 0.0
         if self.method == "hybrid":
             prescribed = self._prescribed_field(normal_flux_dofs)
-            assembled = self._hybrid(velocity, normal_flux_dofs, prescribed, refactor, projected)
-            if not self._conserving(projected, prescribed):
+            assembled = self._hybrid(target, normal_flux_dofs, prescribed, refactor, projected, base)
+            if not self._conserving(self._result(projected, base), prescribed):
                 # a curved element inverted at face integration points (a sliver at a curved
                 # wall) makes its broken face fluxes disagree with its neighbours': the saddle
                 # point's shared face dofs cannot (docs/flow.md)
                 self.method, self.fallback = "mixed", True
                 refactor = True
         if self.method == "mixed":
-            assembled = self._mixed(velocity, normal_flux_dofs, refactor, projected)
+            assembled = self._mixed(target, normal_flux_dofs, refactor, projected, base)
+        projected = self._result(projected, base)
         self._prescribed_faces = prescribed_faces
         if timings is not None:
             timings["projection_assembly_s"] = assembled - start
@@ -62,8 +92,18 @@ class DivergenceFreeProjection:
             timings["projection_fallback_to_mixed"] = float(self.fallback)
         return projected
 
-    def _mixed(self, velocity, normal_flux_dofs, refactor: bool, projected: ng.GridFunction) -> float:
-        """The RT0/P0 saddle point by UMFPACK into ``projected``; returns when assembly ended."""
+    def _result(self, projected: ng.GridFunction, base: ng.GridFunction | None) -> ng.GridFunction:
+        """The RT0 solution, or base + δ in ``velocity_space`` with ``projected`` = δ."""
+        if base is None:
+            return projected
+        combined = ng.GridFunction(self.velocity_space, "velocity")
+        combined.vec.data = base.vec + ng.ConvertOperator(self.flux_space, self.velocity_space) * projected.vec
+        return combined
+
+    def _mixed(self, velocity, normal_flux_dofs, refactor: bool, projected: ng.GridFunction,
+               base: ng.GridFunction | None = None) -> float:
+        """The RT0/P0 saddle point by UMFPACK into ``projected`` (with ``base``: div = −div base,
+        the prescribed fluxes δ's alone, as base has none there); returns when assembly ended."""
         if refactor:
             space = self.flux_space * ng.L2(self.mesh, order=0, definedon=self.definedon)
             (u, phi), (v, psi) = space.TnT()
@@ -75,9 +115,11 @@ class DivergenceFreeProjection:
                 free[dof] = False
             self._free = free
         space, form = self._space, self._form
-        v = space.TestFunction()[0]
+        v, psi = space.TestFunction()
         rhs = ng.LinearForm(space)
         rhs += velocity * v * ng.dx
+        if base is not None:
+            rhs += -ng.div(base) * psi * ng.dx
         rhs.Assemble()
         solution = ng.GridFunction(space)
         for dof, value in normal_flux_dofs.items():
@@ -92,10 +134,11 @@ class DivergenceFreeProjection:
         return assembled
 
     def _hybrid(self, velocity, normal_flux_dofs, prescribed: ng.GridFunction, refactor: bool,
-                projected: ng.GridFunction) -> float:
+                projected: ng.GridFunction, base: ng.GridFunction | None = None) -> float:
         """The hybridised solve (class doc) into ``projected``; ``prescribed``: the prescribed fluxes
-        as a conforming RT0 field (its normal trace is nonzero only on those faces). Returns when
-        assembly ended."""
+        as a conforming RT0 field (its normal trace is nonzero only on those faces). With ``base``
+        (an H(div) field) the result δ has div δ = −div base and (δ + base)·n = prescribed·n on
+        average over the boundary faces instead. Returns when assembly ended."""
         mesh, definedon = self.mesh, self.definedon
         if refactor:
             broken = ng.Discontinuous(ng.HDiv(mesh, order=0, RT=True, definedon=definedon))
@@ -115,11 +158,15 @@ class DivergenceFreeProjection:
                 free[offset + int(d)] = False
             self._space, self._form, self._free, self._broken = space, form, free, broken
         space, form = self._space, self._form
-        (v, _, mu) = space.TestFunction()
+        (v, psi, mu) = space.TestFunction()
         n = ng.specialcf.normal(mesh.dim)
         rhs = ng.LinearForm(space)
         rhs += velocity * v * ng.dx
-        rhs += (prescribed * n) * mu * ng.dx(element_boundary=True)
+        # on an interior face the two elements' base·n cancel (base is normal-continuous)
+        boundary_flux = prescribed if base is None else prescribed - base
+        rhs += (boundary_flux * n) * mu * ng.dx(element_boundary=True)
+        if base is not None:
+            rhs += -ng.div(base) * psi * ng.dx
         rhs.Assemble()
         solution = ng.GridFunction(space)
         r = rhs.vec
@@ -133,6 +180,17 @@ class DivergenceFreeProjection:
         projected.vec.data = ng.ConvertOperator(self._broken, self.flux_space) * solution.components[0].vec
         return assembled
 
+    def _held_face_dofs(self, prescribed_dofs: frozenset[int]) -> np.ndarray:
+        """The dofs of ``velocity_space`` on the wall faces and on the faces of the RT0 dofs
+        ``prescribed_dofs``."""
+        if self._face_dofs_of[0] != prescribed_dofs:
+            walls = set(self.wall.split("|"))
+            dofs = [d for element in self.mesh.Elements(ng.BND)
+                    if element.mat in walls or self.flux_space.GetDofNrs(element.faces[0])[0] in prescribed_dofs
+                    for d in self.velocity_space.GetDofNrs(element.faces[0])]
+            self._face_dofs_of = (prescribed_dofs, np.array(sorted(set(dofs)), dtype=int))
+        return self._face_dofs_of[1]
+
     def _prescribed_field(self, normal_flux_dofs) -> ng.GridFunction:
         field = ng.GridFunction(self.flux_space)
         for dof, value in normal_flux_dofs.items():
@@ -141,18 +199,32 @@ class DivergenceFreeProjection:
 
     def _conserving(self, projected: ng.GridFunction, prescribed: ng.GridFunction) -> bool:
         """Whether every element's net outflux ∫_T div w is below CONSERVATION_TOLERANCE times
-        the total prescribed flux Σ_F |∫_F w·n|."""
+        the total prescribed flux Σ_F |∫_F w·n| (without prescribed faces: times the largest
+        ∫_∂T |w·n| of an element)."""
         n = ng.specialcf.normal(self.mesh.dim)
         region = self.mesh.Materials(self.definedon)
         total = ng.Integrate(ng.sqrt((prescribed * n) ** 2) * ng.dx(element_boundary=True, definedon=region), self.mesh)
+        if total == 0:
+            total = float(np.max(ng.Integrate(ng.sqrt((projected * n) ** 2) * ng.dx(element_boundary=True, definedon=region),
+                                              self.mesh, element_wise=True).NumPy()))
         net = ng.Integrate(ng.div(projected) * ng.dx(definedon=region), self.mesh, element_wise=True)
         return float(np.abs(net.NumPy()).max()) <= CONSERVATION_TOLERANCE * max(total, 1e-300)
 
 
+#: the advecting velocity's H(div) spaces by order (flow.advecting_velocity_space)
+ADVECTING_SPACES = {0: "RT0", 1: "BDM1"}
+
+
+def advecting_space(mesh: ng.Mesh, order: int, definedon: str = FLUID) -> ng.FESpace:
+    """The H(div) space of the advecting velocity: RT0 (``order`` 0) or BDM1 (1)."""
+    return ng.HDiv(mesh, order=order, RT=order == 0, definedon=definedon)
+
+
 def divergence_free_projection(mesh: ng.Mesh, velocity: ng.CoefficientFunction, normal_flux_dofs: dict[int, float],
-                               wall: str, definedon: str = FLUID, method: str = "hybrid", timings: dict | None = None):
+                               wall: str, definedon: str = FLUID, method: str = "hybrid", timings: dict | None = None,
+                               order: int = 0):
     """One projection by a new :class:`DivergenceFreeProjection`."""
-    return DivergenceFreeProjection(mesh, wall, definedon, method)(velocity, normal_flux_dofs, timings)
+    return DivergenceFreeProjection(mesh, wall, definedon, method, order)(velocity, normal_flux_dofs, timings)
 
 
 def _do_nothing_facets(mesh: ng.Mesh, trace: ng.FESpace, wall: str, prescribed_dofs, definedon: str) -> np.ndarray:

@@ -58,7 +58,10 @@ class FlowSolverSettings:
     #: wall-normal thickness in a wall layer); "volume", ngsolve's h = |det J|^(1/d) (several layer
     #: thicknesses in a wall layer; docs/flow.md, "Stabilisation in the wall layers")
     viscous_length: Literal["min_height", "volume"] = "min_height"
-    projection: Literal["hybrid", "mixed"] = "hybrid"  # RT0 projection solver (same solution)
+    projection: Literal["hybrid", "mixed"] = "hybrid"  # the projection's solver (same solution)
+    #: the advecting velocity's H(div) space: 0 RT0, 1 BDM1 (rfasim.physics.flow.projection;
+    #: flow.advecting_velocity_space)
+    projection_order: int = 1
     #: transient_mean: ball around the tip centre of the diagnostic mean_window_change_tip
     #: (the electrode and its near wake)
     diagnostic_ball_radius_mm: float = 5.0
@@ -74,7 +77,7 @@ class FlowSolverSettings:
 class FlowField:
     """The velocity that advects heat, and what the flow stage measured."""
 
-    velocity: ng.GridFunction  # RT0, exactly divergence-free; zero outside the fluid
+    velocity: ng.GridFunction  # RT0 or BDM1, exactly divergence-free; zero outside the fluid
     velocity_h1: ng.GridFunction  # P1 momentum solution (for VTK)
     pressure: ng.GridFunction  # kinematic pressure p/ρ [m²/s²] (times ρ for Pa)
     irrigation_ml_min: float
