@@ -6,7 +6,7 @@ stages and its heat discretisation:
 
 1. flow: the pipeline's momentum solver (``StabilisedNavierStokes``: P1/P1 SUPG/PSPG/LSIC,
    implicit Euler, the time mean of the scenario's flow window, ``pipeline.flow_settings``),
-   then the RT0 divergence-free projection that advects heat (``DivergenceFreeProjection``):
+   then the divergence-free velocity that advects heat (RT0 or BDM1, ``DivergenceFreeProjection``):
 
        ∂u/∂t + (u·∇)u − ν Δu + ∇p = 0,  div u = 0   in the fluid,
        u = (U, 0, 0) on the inflow face and on the four lateral faces (a wall moving with the
@@ -161,7 +161,8 @@ class SphereFlow:
 def sphere_flow(mesh: ng.Mesh, scenario: Scenario, settings: FlowSolverSettings) -> SphereFlow:
     """The time-mean flow of the scenario's window (``settings.mode = "transient_mean"``) from
     the uniform stream, with the pipeline's linear solver (SuperLU reused as GMRes
-    preconditioner), then its projection (settings.projection_order: RT0 or BDM1) with the inflow face's flux prescribed."""
+    preconditioner), then its divergence-free velocity (settings.projection_order: RT0 or BDM1)
+    with the inflow face's flux prescribed."""
     f = scenario.flow
     speed = f.blood_velocity_m_s
     start = time.perf_counter()

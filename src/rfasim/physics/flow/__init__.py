@@ -23,9 +23,10 @@ Two stages (docs/flow.md):
    set rate) and zero normal flux on the walls (hybridised: condensed to a face system solved
    by sparse Cholesky). The projected field, or by default (flow.advecting_velocity_space =
    "BDM1") the P1 velocity's BDM1 field plus the least RT0 correction of its divergence, which
-   keeps the no-slip walls, is what advects heat: it is pointwise divergence-free, so the pore flux equals the irrigation rate and the
-   chamber's inflow equals its outflow to solver precision, even where a pore is a single
-   element across (where a P1 velocity cannot carry any flux at all).
+   keeps the no-slip walls, is what advects heat. It is pointwise divergence-free, so the pore
+   flux equals the irrigation rate and the chamber's inflow equals its outflow to solver
+   precision, even where a pore is a single element across (where a P1 velocity cannot carry
+   any flux at all).
 
 Pressures are kinematic (p/ρ), velocities in m/s, lengths in m.
 """

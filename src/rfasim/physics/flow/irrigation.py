@@ -70,7 +70,7 @@ def inlet_speed_space(mesh: ng.Mesh) -> ng.FESpace:
 def inlet_normal_speed(mesh: ng.Mesh, profile: ng.CoefficientFunction, rate_m3_s: float) -> ng.GridFunction:
     """|w·n| [m/s] of the saline entering through the channel inlet, per inlet face: the face
     mean of the profile scaled so that the total is ``rate_m3_s`` exactly, which is the normal
-    component of the RT0 advecting velocity there (:func:`_prescribed_fluxes`), so the heat
+    component of the advecting velocity there (RT0 or BDM1: constant per face, :func:`_prescribed_fluxes`), so the heat
     solver's inflow condition takes in exactly the enthalpy that the velocity carries; zero
     without irrigation."""
     speed = ng.GridFunction(inlet_speed_space(mesh), "inlet_speed")

@@ -34,17 +34,15 @@ class DivergenceFreeProjection:
     ``order=1`` (BDM1): an RT0 field is a + b x in each element, so its tangential part is about
     the element's mean and at a no-slip wall it slips by about the velocity half an element
     out. BDM1 (full P1 per element, normal-continuous) holds every P1 field, so the result is
-    w = Πu + δ: Πu the BDM1 interpolant of the velocity u (u itself for a P1 u on straight
-    elements) and δ the least RT0 field (in L2) with div δ = −div Πu, zero flux through the
-    walls and the prescribed flux over each prescribed face, where Πu's dofs are zeroed (so that
-    the normal flux is zero on the walls, and constant on the prescribed faces, as the heat's
-    inflow condition has it): the same
-    hybrid system with another right-hand side. w is divergence-free, carries the same face
-    fluxes as the RT0 projection, and departs from u only by δ, which is as small as u's
+    w = Πu + δ. Πu is the BDM1 interpolant of the velocity u (u itself for a P1 u on straight
+    elements), with its dofs on the walls and the prescribed faces zeroed, so that the normal
+    flux is zero on the walls and constant on the prescribed faces, as the heat's inflow
+    condition has it. δ is the least RT0 field (in L2) with div δ = −div Πu, zero flux through
+    the walls and the prescribed fluxes: the same hybrid or mixed RT0 system as the projection,
+    with another right-hand side (and the same fallback). w is divergence-free, carries the same
+    face fluxes as the RT0 projection, and departs from u only by δ, which is as small as u's
     divergence (the heated sphere's Nusselt number in the pipeline's flow: 1.14 × Whitaker's
-    with RT0, 1.07 × with BDM1; docs/flow.md, "The advecting velocity at the walls"). δ comes
-    from the same hybrid or mixed RT0 system as the RT0 projection, with another right-hand side
-    (and the same fallback)."""
+    with RT0, 1.07 × with BDM1; docs/flow.md, "The advecting velocity at the walls")."""
 
     def __init__(self, mesh: ng.Mesh, wall: str, definedon: str = FLUID, method: str = "hybrid", order: int = 0):
         if method not in ("mixed", "hybrid"):
