@@ -26,6 +26,7 @@ from rfasim.physics.checkpoint import CheckpointStore, LoopState
 from rfasim.physics.celldeath import ArrheniusThreeState, CellDeathModel, ONeillThreeState, step_state
 from rfasim.physics.electrical import ImpedanceReference, joule_heating, scenario_potential
 from rfasim.physics.flow import AdvectingVelocity, FlowField
+from rfasim.physics.flow.projection import advecting_space
 from rfasim.physics.ledger import EnergyLedger, power_regions
 from rfasim.physics.series import FieldRecorder, FieldSeries
 from rfasim.units import mm
@@ -226,7 +227,10 @@ class ElectroThermal:
         self.mesh = mesh
         self.scenario = scenario
         self.flow = flow or {}
-        self.advecting = AdvectingVelocity(mesh, next(iter(self.flow.values())).velocity.space) if self.flow else None
+        # the flow stage's H(div) space; a zero RT0 field where every phase is still blood (None)
+        fields = [field for field in self.flow.values() if field is not None]
+        space = fields[0].velocity.space if fields else advecting_space(mesh, 0)
+        self.advecting = AdvectingVelocity(mesh, space) if self.flow else None
         order = scenario.mesh.element_order
         laws = laws_by_subdomain(scenario)
 
