@@ -30,7 +30,7 @@ from rfasim.physics.contact import ContactDivergence, ContactResult, ContactSett
 from rfasim.physics.celldeath import replay, step_state
 from rfasim.physics.electrothermal import ElectroThermal, ElectroThermalResult, SolverDivergence, cell_death_model, protocol_steps
 from rfasim.physics.flow import FlowField, FlowSolverSettings, IrrigationFlow, MomentumSolveError
-from rfasim.physics.flow.projection import ADVECTING_SPACES
+from rfasim.physics.flow.projection import ADVECTING_SPACE_ORDERS
 
 #: what the mesh stages raise when they cannot mesh the scenario as configured
 MESH_FAILURES = (DeformedMeshError, MeshGenerationError, WallLayerError)
@@ -155,7 +155,7 @@ def flow_settings(scenario: Scenario, later_phase: bool) -> FlowSolverSettings:
     return FlowSolverSettings(mode=f.solver, time_step_s=f.time_step_s, steps=steps, average_steps=average,
                               transient_solver=f.linear_solver_for(scenario.mesh.wall_layer_count),
                               viscous_length=f.viscous_stabilisation_length,
-                              projection_order={name: order for order, name in ADVECTING_SPACES.items()}[f.advecting_velocity_space])
+                              projection_order=ADVECTING_SPACE_ORDERS[f.advecting_velocity_space])
 
 
 def solve_flow_phases(scenario: Scenario, meshed: MeshedDomain, rates: list[float] | None = None) -> dict[float, FlowField]:

@@ -241,12 +241,11 @@ def mass_balance() -> list[Check]:
     chamber's outflow its inflow."""
     from rfasim.geometry.meshing import generate_mesh
     from rfasim.physics.flow import FlowSolverSettings, solve_flow
+    from rfasim.physics.flow.projection import ADVECTING_SPACE_ORDERS
 
     scenario = coarse_scenario()
     meshed = generate_mesh(scenario)
-    from rfasim.physics.flow.projection import ADVECTING_SPACES
-
-    return [check for order, space in ADVECTING_SPACES.items() for rate in (17.0, 2.0)
+    return [check for space, order in ADVECTING_SPACE_ORDERS.items() for rate in (17.0, 2.0)
             for check in mass_balance_checks(solve_flow(meshed.mesh, scenario, meshed, rate, settings=FlowSolverSettings(
                 max_iterations=3, projection_order=order)).diagnostics, rate, space)]
 

@@ -187,15 +187,13 @@ def sphere_flow(mesh: ng.Mesh, scenario: Scenario, settings: FlowSolverSettings)
     uniform = ng.GridFunction(flux_space)
     uniform.Set(stream, ng.BND, definedon=mesh.Boundaries("inflow"))
     fluxes = {d: uniform.vec[d] for d in _boundary_face_dofs(mesh, flux_space, "inflow")}
-    projection_timings: dict[str, float] = {}
     velocity = DivergenceFreeProjection(mesh, "sphere|lateral", FLUID, order=settings.projection_order)(
-        ns.state.components[0], fluxes, timings=projection_timings)
+        ns.state.components[0], fluxes)
     velocity_h1 = ng.GridFunction(ns.space.components[0], "velocity_p1")
     velocity_h1.vec.data = ns.state.components[0].vec
     n = ng.specialcf.normal(3)
     diagnostics = {
         **{k: float(v) for k, v in info.items()},
-        **projection_timings,
         "momentum_dofs": float(ns.space.ndof),
         "momentum_wall_s": momentum_s,
         "projection_wall_s": time.perf_counter() - projection_start,

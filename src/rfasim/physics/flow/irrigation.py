@@ -185,7 +185,7 @@ class IrrigationFlow:
             "flow_reynolds_catheter": catheter_reynolds(self.scenario),
             "irrigation_set_ml_min": irrigation_ml_min,
             "velocity_dofs": float(ns.space.ndof),
-            "projection_dofs": float(self.projection.flux_space.ndof),
+            "projection_dofs": float(flux_space.ndof),
             "setup_wall_s": setup_s,
             "momentum_wall_s": momentum_s,
             **{f"momentum_{k}": v for k, v in ns.timings.items()},

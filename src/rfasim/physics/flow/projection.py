@@ -47,8 +47,8 @@ class DivergenceFreeProjection:
     def __init__(self, mesh: ng.Mesh, wall: str, definedon: str = FLUID, method: str = "hybrid", order: int = 0):
         if method not in ("mixed", "hybrid"):
             raise ValueError(f"unknown projection method {method!r}")
-        if order not in ADVECTING_SPACES:
-            raise ValueError(f"projection order must be one of {sorted(ADVECTING_SPACES)}, not {order!r}")
+        if order not in ADVECTING_SPACE_ORDERS.values():
+            raise ValueError(f"projection order must be one of {sorted(ADVECTING_SPACE_ORDERS.values())}, not {order!r}")
         self.mesh, self.wall, self.definedon, self.method, self.order = mesh, wall, definedon, method, order
         self.flux_space = ng.HDiv(mesh, order=0, RT=True, dirichlet=wall, definedon=definedon)
         #: the space of the result: RT0 (``flux_space``) or BDM1
@@ -74,7 +74,8 @@ class DivergenceFreeProjection:
         if self.method == "hybrid":
             prescribed = self._prescribed_field(normal_flux_dofs)
             assembled = self._hybrid(target, normal_flux_dofs, prescribed, refactor, projected, base)
-            if not self._conserving(self._result(projected, base), prescribed):
+            result = self._result(projected, base)
+            if not self._conserving(result, prescribed):
                 # a curved element inverted at face integration points (a sliver at a curved
                 # wall) makes its broken face fluxes disagree with its neighbours': the saddle
                 # point's shared face dofs cannot (docs/flow.md)
@@ -82,13 +83,13 @@ class DivergenceFreeProjection:
                 refactor = True
         if self.method == "mixed":
             assembled = self._mixed(target, normal_flux_dofs, refactor, projected, base)
-        projected = self._result(projected, base)
+            result = self._result(projected, base)
         self._prescribed_faces = prescribed_faces
         if timings is not None:
             timings["projection_assembly_s"] = assembled - start
             timings["projection_solve_s"] = time.perf_counter() - assembled
             timings["projection_fallback_to_mixed"] = float(self.fallback)
-        return projected
+        return result
 
     def _result(self, projected: ng.GridFunction, base: ng.GridFunction | None) -> ng.GridFunction:
         """The RT0 solution, or base + δ in ``velocity_space`` with ``projected`` = δ."""
@@ -209,8 +210,8 @@ class DivergenceFreeProjection:
         return float(np.abs(net.NumPy()).max()) <= CONSERVATION_TOLERANCE * max(total, 1e-300)
 
 
-#: the advecting velocity's H(div) spaces by order (flow.advecting_velocity_space)
-ADVECTING_SPACES = {0: "RT0", 1: "BDM1"}
+#: the polynomial order of each advecting velocity space (flow.advecting_velocity_space)
+ADVECTING_SPACE_ORDERS = {"RT0": 0, "BDM1": 1}
 
 
 def advecting_space(mesh: ng.Mesh, order: int, definedon: str = FLUID) -> ng.FESpace:
