@@ -123,15 +123,18 @@ def test_supg_and_the_residual_crosswind_term_converge_when_advection_dominates(
         assert study.l2[-1] < 0.1 * study.l2[0], (form, study.l2)
 
 
+@pytest.mark.parametrize("pointwise", [True, False], ids=["pointwise", "symbolic"])
 @pytest.mark.parametrize("advected", [None, "everywhere", "blood"], ids=["still", "advected", "advected-blood"])
-def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_assembly(advected):
+def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_assembly(advected, pointwise):
     """Two halves of a cylinder (curved elements, as on the catheter), tissue (ρc, k of T) below
     and a constant material above: the solver that assembles the constant half's mass and
     conductivity once (constant_regions) has the matrix and the temperatures of the one
     assembling everything each step, over steps of changing Δt and temperature (and with
     advection, stabilisation and crosswind diffusion). Advected in the constant half only
     ("blood"), the advective and SUPG terms are assembled only when Δt or the velocity changes;
-    the velocity changes here between the steps of equal Δt."""
+    the velocity changes here between the steps of equal Δt. The split solver's right-hand side
+    comes from the quadrature points (``pointwise``) or from a linear form; the whole one's from
+    a linear form (rfasim.physics.pointwise)."""
     from netgen.occ import Z, Cylinder, Glue, OCCGeometry
 
     from rfasim.materials.constant import Constant
@@ -148,9 +151,11 @@ def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_as
     velocity = None if advected is None else speed * ng.CF((1e-3, 2e-4, 0.0))
     region = "blood" if advected == "blood" else None
     solvers = [HeatSolver(mesh, 1, "", piecewise("heat_capacity"), piecewise("thermal_conductivity"), velocity,
-                          advected_region=region, constant_regions=regions)
-               for regions in ((), ("blood",))]
+                          advected_region=region, constant_regions=regions, pointwise=split)
+               for regions, split in (((), False), (("blood",), pointwise))]
     whole_solver, split_solver = solvers
+    for solver in solvers:
+        solver.linear.max_iterations = 0
     assert split_solver.constant_regions == ("blood",) and whole_solver.constant_regions == ()
     assert split_solver._per_phase == (advected == "blood") and not whole_solver._per_phase
     # no element coefficient (τ, the crosswind diffusion) is set twice per step by the parts
@@ -181,9 +186,11 @@ def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_as
         whole, split = (solver._rhs.FV().NumPy() for solver in solvers)
         assert abs(split - whole).max() < 1e-10 * abs(whole).max()
         values = [T.vec.FV().NumPy() for T in temperatures]
-        # equal systems, each solved to the Krylov tolerance (fem.STEP_KRYLOV_TOLERANCE = 1e-9)
-        assert abs(values[1] - values[0]).max() < 1e-8 * abs(values[0] - 37.0).max()
+        # equal systems, each factorised (a Krylov solve's iterations would depend on the
+        # rent-or-buy clock, which the two solvers read apart)
+        assert abs(values[1] - values[0]).max() < 1e-10 * abs(values[0] - 37.0).max()
     assert abs(values[0] - 37.0).max() > 1.0  # the tissue heated: its coefficients changed between steps
+    assert bool(split_solver._point_sets) == pointwise and not whole_solver._point_sets
 
 
 def test_the_shock_capturing_acts_only_in_its_region():

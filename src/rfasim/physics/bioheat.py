@@ -43,6 +43,7 @@ import numpy as np
 
 from rfasim.geometry.meshing import vertex_positions
 from rfasim.physics.fem import STEP_KRYLOV_TOLERANCE, ReusedFactorization, curved_quadrature_bonus, entry_positions
+from rfasim.physics.pointwise import ElementPoints, PointwiseMatrix, element_mask, supports_pointwise
 
 PropertyLaw = Callable[[ng.CoefficientFunction], ng.CoefficientFunction]
 
@@ -116,6 +117,7 @@ class HeatSolver:
         advected_region: str | None = None,
         inflow: tuple[str, ng.CoefficientFunction, float] | None = None,
         constant_regions: tuple[str, ...] = (),
+        pointwise: bool = True,
     ):
         self.mesh = mesh
         #: the subdomains where the velocity can be non-zero (None: all); the advective and
@@ -208,6 +210,13 @@ class HeatSolver:
         self._lagged_operator: ng.BaseMatrix | None = None
         self._variable_region = mesh.Materials("|".join(variable)) if variable else None
         self._constant_mass_weights: np.ndarray | None = None  # M_cᵀ1 (see stored_heat)
+        #: the right-hand side's volume terms and the matrix's per-step part from the coefficients'
+        #: values at the quadrature points (``pointwise`` and a P1 space on tetrahedra;
+        #: :meth:`_pointwise_loads`, :meth:`_step_part`), else assembled symbolically
+        self._pointwise = pointwise and supports_pointwise(self.space)
+        self._point_sets: dict[str, ElementPoints] = {}
+        self._streamline_weights: np.ndarray | None = None  # the velocity's w·∇φ there (None: to be computed)
+        self._step_matrix: PointwiseMatrix | None = None  # A_s from the quadrature points (see _step_part)
 
     @property
     def _advects_stabilised(self) -> bool:
@@ -226,6 +235,7 @@ class HeatSolver:
         its per-phase parts are refreshed at the next step."""
         self._phase_dt = None
         self._velocity_part = None
+        self._streamline_weights = None
 
     def _supg_weight(self) -> ng.CoefficientFunction:
         return supg_weight(self.velocity, self._rho_c, self._k, 1 / self._inverse_dt)
@@ -339,7 +349,24 @@ class HeatSolver:
             if self._supg_parts is not None:
                 streamline, supg_mass = self._supg_parts
                 values += streamline + self._inverse_dt.Get() * supg_mass
-        values += self._in_whole_pattern(self._step_form)
+        values += self._step_part()
+
+    def _step_part(self) -> np.ndarray:
+        """A_s in ``form.mat``'s entries (see _assemble_matrix). With per-phase parts on a P1
+        tetrahedral mesh it is the variable regions' ∫ ρc/Δt u v + k ∇u·∇v and the crosswind
+        diffusion's ∫ c ∇u·∇v from their coefficients at the quadrature points
+        (rfasim.physics.pointwise), else ``_step_form`` assembled."""
+        if not (self._pointwise and self._per_phase):
+            return self._in_whole_pattern(self._step_form)
+        if self._step_matrix is None:
+            terms = []
+            if self._variable_region is not None:
+                points = self._points("variable")
+                terms += [("mass", self._rho_c * self._inverse_dt, points), ("stiffness", self._k, points)]
+            if self._crosswind is not None:
+                terms.append(("stiffness", self._crosswind, self._points("crosswind")))
+            self._step_matrix = PointwiseMatrix(self.form.mat, terms)
+        return self._step_matrix.values()
 
     def _refresh_phase_parts(self) -> None:
         """Assemble A_w if the velocity changed, A_τ and S if it or Δt did (see _assemble_matrix;
@@ -382,22 +409,27 @@ class HeatSolver:
 
         Where M_c is assembled once (constant regions), its Tⁿ part there is (1/Δt) M_c Tⁿ, and
         with per-phase parts the SUPG one (1/Δt) S Tⁿ, S = ∫_adv τ ρc u (w·∇v): R = (M_c + S)/Δt
-        is refreshed with the phase, and each step assembles only the rest as a linear form (the
-        variable regions' mass, the source where there is one, the inflow)."""
+        is refreshed with the phase, and each step integrates only the rest (the variable
+        regions' mass, the source where there is one, the inflow); on a P1 tetrahedral mesh from
+        the integrands' values at the quadrature points (:meth:`_pointwise_loads`), else as a
+        linear form."""
         v = self.space.TestFunction()
         heated = not (isinstance(source, (int, float)) and source == 0)
         lagged = self._rho_c * self._inverse_dt * self.lagged
-        linear = ng.LinearForm(self.space)
         split = self._constant_parts is not None
+        pointwise = split and self._pointwise
+        supg_heat = lagged + source if self._supg_mass_form is None else source if heated else None
+        if not self._advects_stabilised:
+            supg_heat = None
+        linear = ng.LinearForm(self.space)
         if not split:
             linear += ((lagged + source) * v).Compile() * self._dx
-        else:
+        elif not pointwise:
             if self._variable_region is not None:
                 linear += (lagged * v).Compile() * ng.dx(bonus_intorder=self._dx_bonus, definedon=self._variable_region)
             if heated:
                 linear += (source * v).Compile() * self._dx
-        supg_heat = lagged + source if self._supg_mass_form is None else source if heated else None
-        if self._advects_stabilised and supg_heat is not None:
+        if supg_heat is not None and not pointwise:
             linear += (self._tau * supg_heat * (self.velocity * ng.grad(v))).Compile() * self._advected_measure(0)
         if self.inflow is not None:
             boundary, beta, inflow_temperature = self.inflow
@@ -414,7 +446,42 @@ class HeatSolver:
             self._lagged_operator.AsVector().FV().NumPy()[:] = values * self._inverse_dt.Get()
         rhs = linear.vec.CreateVector()
         rhs.data = linear.vec + self._lagged_operator * self.lagged.vec
+        if pointwise:
+            rhs.FV().NumPy()[:] += self._pointwise_loads(lagged, source if heated else None, supg_heat)
         return rhs
+
+    def _points(self, where: str) -> ElementPoints:
+        """The quadrature points of the pointwise terms (mapped on first use), at their orders in
+        the symbolic forms: ``where`` = "variable" (the variable regions' mass and conductivity,
+        2p + bonus), "crosswind" (the crosswind diffusion: 2p − 2 + bonus + 2), "everywhere" (the
+        source, 2p + bonus), "advected" (SUPG's source, seen through ∇v: one order less)."""
+        if where not in self._point_sets:
+            region = {"variable": self._variable_region, "everywhere": None, "advected": self._advected_subdomains,
+                      "crosswind": self._crosswind_subdomains}[where]
+            order = 2 * self.space.globalorder + self._dx_bonus - (where == "advected")
+            self._point_sets[where] = ElementPoints(self.mesh, order, element_mask(self.mesh, region))
+        return self._point_sets[where]
+
+    def _pointwise_loads(self, lagged: ng.CoefficientFunction, source: ng.CoefficientFunction | None,
+                         supg_heat: ng.CoefficientFunction | None) -> np.ndarray:
+        """∫_var (ρc Tⁿ/Δt) v_i dx + ∫ q v_i dx + ∫_adv τ h (w·∇v_i) dx (h = ``supg_heat``; None
+        terms left out) from the integrands' values at the quadrature points
+        (rfasim.physics.pointwise), at the orders of the linear form's terms: 2p + bonus, and one
+        less for the term that sees v through its gradient (:meth:`_points`); the velocity's part
+        w·∇φ is recomputed after each change of the velocity."""
+        loads = np.zeros(self.space.ndof)
+        if self._variable_region is not None:
+            points = self._points("variable")
+            loads += points.load(points.values(lagged))
+        if source is not None:
+            points = self._points("everywhere")
+            loads += points.load(points.values(ng.CF(source)))
+        if supg_heat is not None:
+            points = self._points("advected")
+            if self._streamline_weights is None:
+                self._streamline_weights = points.streamline_weights(self.velocity)
+            loads += points.streamline_load(self._streamline_weights, points.values(self._tau * supg_heat))
+        return loads
 
     def stored_heat(self, previous: ng.GridFunction, following: ng.GridFunction, dt: float, order: int) -> float:
         """∫ ρc(Tⁿ) (Tⁿ⁺¹ − Tⁿ)/Δt dx [W] (``previous`` = Tⁿ, ``following`` = Tⁿ⁺¹), at quadrature

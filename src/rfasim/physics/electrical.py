@@ -42,6 +42,7 @@ import numpy as np
 from rfasim.config.schema import Scenario
 from rfasim.geometry import names
 from rfasim.physics.fem import STEP_KRYLOV_TOLERANCE, ReusedFactorization, curved_quadrature_bonus, free_mask
+from rfasim.physics.pointwise import CoefficientStiffness, supports_pointwise
 
 
 @dataclass
@@ -97,8 +98,9 @@ class PotentialSolver:
         self._driven_name = driven
         self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True, tolerance=STEP_KRYLOV_TOLERANCE)
         self._last_unit: ng.BaseVector | None = None  # the last V = 1 solution (solve_at_power)
-        self._form: ng.BilinearForm | None = None  # the form of the last σ (see _forms)
+        self._form: ng.BilinearForm | None = None  # the form of the last σ (see _matrix)
         self._form_sigma: ng.CoefficientFunction | None = None
+        self._reassembly: CoefficientStiffness | None = None  # its pointwise reassembly, from the second on
         # exact for the polynomial part of σ|∇Φ|² on curved elements up to the usual mapping error
         self._quadrature_order = 2 * order + 2
         # a boundary current is the reaction tested with a function that is 1 on that boundary: the
@@ -111,18 +113,32 @@ class PotentialSolver:
         dofs = np.flatnonzero(free_mask(self.space.GetDofs(region)))
         return dofs[dofs < self.mesh.nv]
 
-    def _forms(self, sigma: ng.CoefficientFunction) -> ng.BilinearForm:
-        """∫σ∇u·∇v + ∫Γout u v/R, assembled with σ's current values. The form (its compiled
-        integrand and sparsity pattern) is built once per σ object: a caller whose σ reads a field
-        that changes between solves passes the same coefficient each time."""
-        if self._form is None or self._form_sigma is not sigma:
-            u, v = self.space.TnT()
-            form = ng.BilinearForm(self.space, symmetric=True)
-            bonus = curved_quadrature_bonus(self.mesh)
-            form += (sigma * ng.grad(u) * ng.grad(v)).Compile() * ng.dx(bonus_intorder=bonus)
-            form += 1 / self.external_resistance * u * v * ng.ds(definedon=self.robin, bonus_intorder=bonus)
-            self._form, self._form_sigma = form, sigma
-        return self._form.Assemble()
+    def _matrix(self, sigma: ng.CoefficientFunction) -> ng.BaseMatrix:
+        """The matrix of ∫σ∇u·∇v + ∫Γout u v/R with σ's current values. The form is built once per
+        σ object: a caller whose σ reads a field that changes between solves passes the same
+        coefficient each time. From its second assembly on, σ on a P1 tetrahedral mesh is reassembled from its values
+        at the quadrature points (:class:`~rfasim.physics.pointwise.CoefficientStiffness`, the
+        same matrix to round-off; its setup costs a few assemblies, which a σ solved once, as in
+        a calibration, does not pay)."""
+        if self._form_sigma is not sigma:
+            self._form, self._form_sigma, self._reassembly = self._form_of(sigma), sigma, None
+            return self._form.Assemble().mat
+        if self._reassembly is None and supports_pointwise(self.space):
+            self._reassembly = CoefficientStiffness(self.space, sigma, curved_quadrature_bonus(self.mesh),
+                                                    [self._robin_term()], symmetric=True)
+        return self._form.Assemble().mat if self._reassembly is None else self._reassembly.assemble()
+
+    def _robin_term(self) -> tuple[ng.CoefficientFunction, ng.DifferentialSymbol]:
+        u, v = self.space.TnT()
+        return 1 / self.external_resistance * u * v, ng.ds(definedon=self.robin, bonus_intorder=curved_quadrature_bonus(self.mesh))
+
+    def _form_of(self, sigma: ng.CoefficientFunction) -> ng.BilinearForm:
+        u, v = self.space.TnT()
+        form = ng.BilinearForm(self.space, symmetric=True)
+        form += (sigma * ng.grad(u) * ng.grad(v)).Compile() * ng.dx(bonus_intorder=curved_quadrature_bonus(self.mesh))
+        robin, measure = self._robin_term()
+        form += robin * measure
+        return form
 
     def solve(
         self,
@@ -134,7 +150,7 @@ class PotentialSolver:
     ) -> tuple[ng.GridFunction, ng.BaseMatrix]:
         """Solve ∫σ∇Φ·∇v + ∫Γout Φv/R = ∫f v − ∫Γout g v with Φ = ``dirichlet`` on the Dirichlet
         boundaries; ``initial``: a guess of Φ (its free dofs) for the Krylov solver."""
-        form = self._forms(sigma)
+        matrix = self._matrix(sigma)
         solution = ng.GridFunction(self.space)
         solution.Set(dirichlet, ng.BND)
         rhs = solution.vec.CreateVector()
@@ -147,9 +163,9 @@ class PotentialSolver:
             if robin_data is not None:
                 linear += -robin_data * v * ng.ds(definedon=self.robin)
             rhs.data = linear.Assemble().vec
-        rhs.data -= form.mat * solution.vec
-        solution.vec.data += self.linear.solve(form.mat, rhs, initial=initial)
-        return solution, form.mat
+        rhs.data -= matrix * solution.vec
+        solution.vec.data += self.linear.solve(matrix, rhs, initial=initial)
+        return solution, matrix
 
     def solve_at_power(self, sigma: ng.CoefficientFunction, power: float) -> PotentialState:
         """Φ with V chosen so that the discrete energy Φᵀ A Φ (= ∫σ|∇Φ|² + ∫Γout Φ²/R) equals ``power``."""
@@ -192,7 +208,7 @@ class PotentialSolver:
         """Current [A] into the ground boundary: minus the discrete reaction −Σ_{i ∈ ground} (AΦ)_i
         (0 without a ground)."""
         flux = potential.vec.CreateVector()
-        flux.data = self._forms(sigma).mat * potential.vec
+        flux.data = self._matrix(sigma) * potential.vec
         return -float(np.sum(flux.FV().NumPy()[self._ground_dofs]))
 
 

@@ -241,7 +241,7 @@ class ElectroThermal:
 
         self.conductivity = piecewise("electrical_conductivity")
         #: σ(Tⁿ) of the step: one coefficient reading the lagged field, so that the potential
-        #: solver keeps its form between steps (PotentialSolver._forms)
+        #: solver keeps its form between steps (PotentialSolver._matrix)
         self._lagged = ng.GridFunction(ng.H1(mesh, order=order), "lagged temperature")
         self._sigma = self.conductivity(self._lagged)
         self.potential = scenario_potential(mesh, scenario)

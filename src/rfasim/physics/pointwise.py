@@ -1,0 +1,162 @@
+"""P1 forms on a tetrahedral mesh assembled from their coefficients' values at the quadrature
+points, for the forms that are reassembled every time step with coefficients that read lagged
+fields (the potential's σ(Tⁿ); the bioheat matrix's tissue and crosswind parts and its
+right-hand side).
+
+With NGSolve's quadrature rule (ξ_q, w_q) of the reference tetrahedron at the order its
+assembly gives a term, and the element maps with Jacobians J_eq at the points,
+
+    ∫ c ∇u·∇v dx  →  A_ij = Σ_e Σ_q c(x_eq) w_q |det J_eq| ∇φ_i(x_eq)·∇φ_j(x_eq),
+    ∫ c u v dx    →  A_ij = Σ_e Σ_q c(x_eq) w_q |det J_eq| λ_i(ξ_q) λ_j(ξ_q),
+    ∫ g v dx      →  f_i  = Σ_e Σ_q g(x_eq) w_q |det J_eq| λ_i(ξ_q),
+    ∫ h (w·∇v) dx →  f_i  = Σ_e Σ_q h(x_eq) w_q |det J_eq| w(x_eq)·∇φ_i(x_eq),
+
+with the P1 shape functions λ_a (fixed values at ξ_q) and their gradients ∇φ_a = J⁻ᵀ∇̂λ_a. The
+geometry (J_eq, the weights, ∇φ_a·∇φ_b, and a velocity's w·∇φ) is fixed while the mesh and the
+velocity are, so it is computed once; each reassembly is one bulk evaluation of the coefficient
+at all mapped points (NGSolve evaluates a CoefficientFunction at an array of points at once)
+and a sum per element. The symbolic assembly recomputes every curved element's Jacobian at
+every point each time, and a fifth of the medium mesh is curved (the geometry's curved faces
+and the wall layers): those elements cost most of it (BENCHMARKS.md). The results equal the
+symbolic forms' to round-off (tests/test_pointwise.py, tests/test_bioheat.py).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import ngsolve as ng
+import numpy as np
+from netgen.meshing import ElementType
+
+from rfasim.physics.fem import entry_positions
+
+#: the gradients of NGSolve's P1 shape functions on its reference tetrahedron (vertices
+#: (1,0,0), (0,1,0), (0,0,1), (0,0,0)): λ_0 = ξ, λ_1 = η, λ_2 = ζ, λ_3 = 1 − ξ − η − ζ
+REFERENCE_GRADIENTS = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, -1.0, -1.0]])
+
+
+def supports_pointwise(space: ng.FESpace) -> bool:
+    """Whether ``space`` is P1 on a 3D mesh of tetrahedra (what this module assembles)."""
+    mesh = space.mesh
+    return space.globalorder == 1 and mesh.dim == 3 and bool(
+        np.all(mesh.ngmesh.Elements3D().NumPy()["type"] == int(ElementType.TET)))
+
+
+def element_mask(mesh: ng.Mesh, region: ng.Region | None) -> np.ndarray:
+    """Which volume elements lie in ``region`` (None: all), as a boolean mask."""
+    if region is None:
+        return np.ones(mesh.ne, dtype=bool)
+    inside = np.array(list(region.Mask()), dtype=bool)
+    return inside[mesh.ngmesh.Elements3D().NumPy()["index"].astype(np.int64) - 1]
+
+
+class ElementPoints:
+    """NGSolve's quadrature rule of ``order`` mapped into the elements of ``mask`` (None: all) of
+    a tetrahedral mesh, with the P1 geometry there (module doc)."""
+
+    def __init__(self, mesh: ng.Mesh, order: int, mask: np.ndarray | None = None):
+        rule = ng.IntegrationRule(ng.TET, order)
+        count = len(rule.weights)
+        chosen = np.ones(mesh.ne, dtype=bool) if mask is None else mask
+        self.ndof = mesh.nv
+        self.points = mesh.MapToAllElements(rule, ng.VOL).reshape(mesh.ne, count)[chosen].ravel()
+        #: the P1 dofs (the vertices) of each chosen element, in its local order
+        self.dofs = mesh.ngmesh.Elements3D().NumPy()["nodes"][chosen, :4].astype(np.int64) - 1
+        #: w_q |det J_eq|, shape (elements, points)
+        self.scale = np.abs(np.linalg.det(self._jacobians())) * np.asarray(rule.weights)
+        reference = np.array([tuple(point) for point in rule.points])
+        #: λ_a(ξ_q), shape (points, 4)
+        self.shape_values = np.column_stack([reference, 1 - reference.sum(axis=1)])
+
+    def _jacobians(self) -> np.ndarray:
+        return np.asarray(ng.specialcf.JacobianMatrix(3)(self.points)).reshape(len(self.dofs), -1, 3, 3)
+
+    def gradients(self) -> np.ndarray:
+        """∇φ_a at every point, shape (elements, points, 4, 3)."""
+        return np.einsum("eqji,aj->eqai", np.linalg.inv(self._jacobians()), REFERENCE_GRADIENTS)
+
+    def values(self, coefficient: ng.CoefficientFunction) -> np.ndarray:
+        """The scalar ``coefficient`` at every point, shape (elements, points)."""
+        return np.asarray(coefficient(self.points)).reshape(self.scale.shape)
+
+    def positions(self, matrix: ng.SparseMatrixd) -> np.ndarray:
+        """Where each element's 4 × 4 entries [test, trial] are among ``matrix``'s stored values, (elements, 16)."""
+        rows, columns = np.broadcast_arrays(self.dofs[:, :, None], self.dofs[:, None, :])
+        return entry_positions(matrix, rows.ravel(), columns.ravel()).reshape(len(self.dofs), 16)
+
+    def load(self, values: np.ndarray) -> np.ndarray:
+        """f_i = Σ g w|det J| λ_i for g = ``values`` (elements, points)."""
+        local = np.einsum("eq,qa->ea", self.scale * values, self.shape_values)
+        return np.bincount(self.dofs.ravel(), weights=local.ravel(), minlength=self.ndof)
+
+    def streamline_weights(self, velocity: ng.CoefficientFunction) -> np.ndarray:
+        """w|det J| w(x_eq)·∇φ_a(x_eq), shape (elements, points, 4), for :meth:`streamline_load`."""
+        wind = np.asarray(velocity(self.points)).reshape(*self.scale.shape, 3)
+        return self.scale[:, :, None] * np.einsum("eqk,eqak->eqa", wind, self.gradients())
+
+    def streamline_load(self, weights: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """f_i = Σ h w|det J| (w·∇φ_i) for h = ``values``, with ``weights`` from :meth:`streamline_weights`."""
+        local = np.einsum("eqa,eq->ea", weights, values)
+        return np.bincount(self.dofs.ravel(), weights=local.ravel(), minlength=self.ndof)
+
+
+class PointwiseMatrix:
+    """The stored values of ``matrix`` (its pattern must hold every element's entries) for a sum of
+    terms ∫ c ∇u·∇v ("stiffness") or ∫ c u v ("mass") over the elements of their points (module
+    doc), each term a (kind, coefficient, points) triple; the coefficients are read at each
+    :meth:`values`."""
+
+    def __init__(self, matrix: ng.SparseMatrixd, terms: list[tuple[Literal["stiffness", "mass"], ng.CoefficientFunction, ElementPoints]]):
+        self.size = len(matrix.AsVector())
+        self._terms = []
+        for kind, coefficient, points in terms:
+            if kind == "stiffness":
+                gradients = points.gradients()
+                weights = points.scale[:, :, None, None] * np.einsum("eqak,eqbk->eqab", gradients, gradients)
+            elif kind == "mass":
+                weights = np.einsum("eq,qa,qb->eqab", points.scale, points.shape_values, points.shape_values)
+            else:
+                raise ValueError(f"unknown term kind {kind!r}")
+            self._terms.append((coefficient.Compile(), points, weights.reshape(*points.scale.shape, 16), points.positions(matrix).ravel()))
+
+    def values(self) -> np.ndarray:
+        """Σ over the terms of Σ_q c(x_eq) (the term's weights)_eq, added into the stored entries."""
+        total = np.zeros(self.size)
+        for coefficient, points, weights, positions in self._terms:
+            local = np.einsum("eq,eqk->ek", points.values(coefficient), weights)
+            total += np.bincount(positions, weights=local.ravel(), minlength=self.size)
+        return total
+
+
+class CoefficientStiffness:
+    """The matrix of ∫ c ∇u·∇v dx(bonus) + ``rest`` on a P1 ``space`` over a tetrahedral mesh,
+    reassembled for the current values of ``coefficient`` (a CoefficientFunction reading fields
+    that change between calls) into :attr:`matrix` (module doc). ``rest``: further terms whose
+    coefficients do not change, as (integrand, measure) pairs (the Robin condition), assembled
+    once."""
+
+    def __init__(self, space: ng.FESpace, coefficient: ng.CoefficientFunction, bonus_order: int,
+                 rest: list[tuple[ng.CoefficientFunction, ng.DifferentialSymbol]], symmetric: bool):
+        if not supports_pointwise(space):
+            raise ValueError("CoefficientStiffness needs a P1 space on a tetrahedral 3D mesh")
+        u, v = space.TnT()
+        whole = ng.BilinearForm(space, symmetric=symmetric)
+        whole += (coefficient * ng.grad(u) * ng.grad(v)).Compile() * ng.dx(bonus_intorder=bonus_order)
+        fixed = ng.BilinearForm(space, symmetric=symmetric)
+        for term, measure in rest:
+            whole += term * measure
+            fixed += term * measure
+        #: the matrix (the whole form's pattern and, until the first assemble(), its values)
+        self.matrix = whole.Assemble().mat
+        self._fixed = np.zeros(len(self.matrix.AsVector()))
+        if rest:
+            fixed.Assemble()
+            self._fixed[entry_positions(self.matrix, *fixed.mat.COO()[:2])] = fixed.mat.AsVector().FV().NumPy()
+        # NGSolve's order for c ∇u·∇v with P1: 1 + 1, less one per side seen through its gradient, + bonus
+        self._volume = PointwiseMatrix(self.matrix, [("stiffness", coefficient, ElementPoints(space.mesh, bonus_order))])
+
+    def assemble(self) -> ng.BaseMatrix:
+        """:attr:`matrix` with the coefficient's current values."""
+        self.matrix.AsVector().FV().NumPy()[:] = self._volume.values() + self._fixed
+        return self.matrix
