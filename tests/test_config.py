@@ -489,3 +489,9 @@ def test_wall_layers_take_the_block_solver_unless_the_viscous_length_is_the_volu
     with pytest.raises(ConfigError, match="mesh.wall_layer_count > 0 with flow.viscous_stabilisation_length"):
         build_scenario(overrides={"mesh": {"wall_layer_count": 4},
                                   "flow": {"linear_solver": "block", "viscous_stabilisation_length": "volume"}})
+    # "auto" falls back to the factorisation on a step the block solver misses; "block" stops there
+    from rfasim.pipeline import flow_settings
+
+    assert flow_settings(layered, later_phase=False).transient_block_fallback
+    explicit = build_scenario(overrides={"flow": {"linear_solver": "block"}})
+    assert not flow_settings(explicit, later_phase=False).transient_block_fallback

@@ -18,6 +18,7 @@ from rfasim.physics.flow import (
     relative_l2_difference,
     schaefer_turek_2d1,
     solve_flow,
+    sparse_factorisation,
     tip_ball,
 )
 
@@ -140,6 +141,12 @@ def test_the_block_solver_meets_its_tolerance_or_says_it_did_not():
     assert np.abs(increment.FV().NumPy()).max() > 0.1  # the step moved the fluid
     with pytest.raises(MomentumSolveError, match="relative residual"):
         BlockPreconditionedSolver(ns.freedofs, ns.velocity_dofs(), tolerance=1e-12, max_iterations=1).solve(form.mat, residual)
+    # with a fallback (flow.linear_solver = "auto") the step is solved directly instead
+    rescued = BlockPreconditionedSolver(ns.freedofs, ns.velocity_dofs(), tolerance=1e-12, max_iterations=1,
+                                        fallback=lambda matrix, free: sparse_factorisation(matrix, free, "superlu"))
+    direct = rescued.solve(form.mat, residual)
+    check.data = residual - form.mat * direct
+    assert rescued.fallbacks == 1 and np.linalg.norm(check.FV().NumPy()[free]) <= 1e-10 * np.linalg.norm(b)
 
 
 def _box(maxh: float = 0.25) -> ng.Mesh:

@@ -154,6 +154,7 @@ def flow_settings(scenario: Scenario, later_phase: bool) -> FlowSolverSettings:
     steps, average = (f.phase_steps, f.phase_average_steps) if later_phase else (f.steps, f.average_steps)
     return FlowSolverSettings(mode=f.solver, time_step_s=f.time_step_s, steps=steps, average_steps=average,
                               transient_solver=f.linear_solver_for(scenario.mesh.wall_layer_count),
+                              transient_block_fallback=f.linear_solver == "auto",
                               viscous_length=f.viscous_stabilisation_length,
                               projection_order=ADVECTING_SPACE_ORDERS[f.advecting_velocity_space])
 

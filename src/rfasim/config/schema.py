@@ -240,7 +240,9 @@ class FlowConfig(Section):
         "AMG) rebuilt every step, memory and time ~linear in the dofs; factorization: GMRes preconditioned by a reused "
         "sparse factorisation (19.6 GB at the fine mesh); both stop at the same residual (docs/flow.md, 'Linear solvers'); "
         "auto: block, or factorization with mesh.wall_layer_count > 0 and viscous_stabilisation_length = \"volume\" "
-        "(the block preconditioner does not converge on the thin layer elements then)"
+        "(the block preconditioner does not converge on the thin layer elements then); with block, a step on which "
+        "it misses its tolerance is solved by the factorisation of that step's matrix (one of validate mesh_convergence's "
+        "finer meshes: 1.4e-3 after 100 iterations at 17 mL/min)"
     )
     viscous_stabilisation_length: Literal["min_height", "volume"] = option(
         "min_height", "the element length of the viscous limit of the momentum stabilisation τ_M "

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import ngsolve as ng
 
@@ -60,9 +61,10 @@ def with_time_steps(scenario: Scenario, factor: float) -> Scenario:
     return scenario.model_copy(update={"protocol": protocol})
 
 
-def time_step_levels(scenario: Scenario, factors: tuple[float, ...], threads: int | None = None) -> list[Level]:
+def time_step_levels(scenario: Scenario, factors: tuple[float, ...], threads: int | None = None,
+                     on_level: Callable[[Level], None] | None = None) -> list[Level]:
     """The lesion of ``scenario`` with its time steps scaled by each of ``factors`` (``threads``:
-    NGSolve threads, None keeps the current count)."""
+    NGSolve threads, None keeps the current count; ``on_level``: called with each level when done)."""
     if threads is not None:
         ng.SetNumThreads(threads)
     with ng.TaskManager():
@@ -72,8 +74,14 @@ def time_step_levels(scenario: Scenario, factors: tuple[float, ...], threads: in
         variant = with_time_steps(scenario, factor)
         start = time.perf_counter()
         run = run_scenario(variant, threads=threads, configuration=configuration)
-        levels.append(_level(factor, run, start))
+        levels.append(_done(_level(factor, run, start), on_level))
     return levels
+
+
+def _done(level: Level, on_level: Callable[[Level], None] | None) -> Level:
+    if on_level is not None:
+        on_level(level)
+    return level
 
 
 def with_mesh_size(scenario: Scenario, factor: float) -> Scenario:
@@ -81,9 +89,11 @@ def with_mesh_size(scenario: Scenario, factor: float) -> Scenario:
     return scenario.model_copy(update={"mesh": scenario.mesh.model_copy(update={"size_factor": scenario.mesh.size_factor * factor})})
 
 
-def mesh_levels(scenario: Scenario, factors: tuple[float, ...], threads: int | None = None) -> list[Level]:
+def mesh_levels(scenario: Scenario, factors: tuple[float, ...], threads: int | None = None,
+                on_level: Callable[[Level], None] | None = None) -> list[Level]:
     """The lesion of ``scenario`` on meshes with the sizes scaled by each of ``factors``, each with
-    R recalibrated on the calibration case at that mesh size (the whole pipeline per level)."""
+    R recalibrated on the calibration case at that mesh size (the whole pipeline per level;
+    ``on_level``: called with each level when done)."""
     from rfasim.physics.calibration import with_calibrated_resistance
 
     if threads is not None:
@@ -96,7 +106,7 @@ def mesh_levels(scenario: Scenario, factors: tuple[float, ...], threads: int | N
             configuration = configure(variant, StageLog())
             variant = with_calibrated_resistance(variant, configuration.meshed.mesh)
         run = run_scenario(variant, threads=threads, configuration=configuration)
-        levels.append(_level(factor, run, start))
+        levels.append(_done(_level(factor, run, start), on_level))
     return levels
 
 

@@ -23,6 +23,8 @@ Memory and work per iteration grow linearly with the dofs (docs/flow.md, BENCHMA
 
 from __future__ import annotations
 
+from typing import Callable
+
 import ngsolve as ng
 import numpy as np
 import pyamg
@@ -67,9 +69,17 @@ class BlockPreconditionedSolver:
     """Solves each momentum step A x = b on ``freedofs`` by flexible GMRes with a block
     preconditioner built from that step's A (module docstring); ``velocity_dofs``: a boolean
     mask over all dofs, True for the velocity components. The interface of
-    :class:`rfasim.physics.fem.ReusedFactorization` (``factorizations`` counts the set-ups)."""
+    :class:`rfasim.physics.fem.ReusedFactorization` (``factorizations`` counts the set-ups).
 
-    def __init__(self, freedofs, velocity_dofs: np.ndarray, tolerance: float, max_iterations: int):
+    ``fallback(matrix, freedofs)``: a direct solver (an inverse operator) for a step on which
+    FGMRes misses its tolerance (counted in ``fallbacks``); without one such a step raises
+    MomentumSolveError."""
+
+    def __init__(self, freedofs, velocity_dofs: np.ndarray, tolerance: float, max_iterations: int,
+                 fallback: Callable[[ng.BaseMatrix, object], ng.BaseMatrix] | None = None):
+        self.freedofs = freedofs
+        self.fallback = fallback
+        self.fallbacks = 0
         self.free = np.flatnonzero(free_mask(freedofs))
         self.velocity = np.asarray(velocity_dofs, dtype=bool)[self.free]
         self.tolerance = tolerance
@@ -90,11 +100,15 @@ class BlockPreconditionedSolver:
                                   maxiter=self.max_iterations, M=LinearOperator((n, n), matvec=preconditioner),
                                   residuals=residuals)
         self.iterations += max(len(residuals) - 1, 0)
+        out = rhs.CreateVector()
+        if (status != 0 or not np.all(np.isfinite(solution))) and self.fallback is not None:
+            self.fallbacks += 1
+            out.data = self.fallback(matrix, self.freedofs) * rhs
+            return out
         if status != 0 or not np.all(np.isfinite(solution)):
             reached = residuals[-1] / max(np.linalg.norm(rhs.FV().NumPy()[self.free]), 1e-300) if residuals else float("nan")
             raise MomentumSolveError(f"momentum step: block-preconditioned FGMRes reached a relative residual of "
                                      f"{reached:.2e} after {len(residuals) - 1} iterations, not {self.tolerance:.1e}")
-        out = rhs.CreateVector()
         out.FV().NumPy()[:] = 0.0
         out.FV().NumPy()[self.free] = solution
         return out

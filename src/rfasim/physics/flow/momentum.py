@@ -244,14 +244,19 @@ def transient_linear_solver(freedofs, settings: FlowSolverSettings,
                             velocity_dofs: np.ndarray | None = None) -> ReusedFactorization | BlockPreconditionedSolver | None:
     """The transient momentum steps' solver (``settings.transient_solver``): with "block", FGMRes
     with a block preconditioner of every step's matrix (``velocity_dofs``: the mask of the
-    velocity dofs); else one factorisation (``settings.factorization``) reused as the GMRes
+    velocity dofs; ``transient_block_fallback``: a step it does not converge on is solved with
+    the factorisation ``settings.factorization`` of its matrix); else one factorisation (``settings.factorization``) reused as the GMRes
     preconditioner (``transient_krylov_*``, rent-or-buy refresh), or None (a fresh
     factorisation per step) when ``transient_krylov_max_iterations`` is 0."""
     if settings.transient_solver == "block":
         if velocity_dofs is None:
             raise ValueError("the block solver needs the velocity dofs")
+        def factorise(matrix, free):
+            return sparse_factorisation(matrix, free, settings.factorization)
+
         return BlockPreconditionedSolver(freedofs, velocity_dofs, settings.transient_krylov_tolerance,
-                                         settings.transient_block_max_iterations)
+                                         settings.transient_block_max_iterations,
+                                         fallback=factorise if settings.transient_block_fallback else None)
     if settings.transient_krylov_max_iterations <= 0:
         return None
     method = settings.factorization
@@ -265,7 +270,8 @@ def _counts(linear, systems: int, before: dict[str, int] | None = None) -> dict[
     """Factorisations and Krylov iterations for ``systems`` solves (since ``before``, a
     shared solver's earlier counts)."""
     if linear is None:
-        return {"factorizations": systems, "krylov_iterations": 0}
-    before = before or {"factorizations": 0, "krylov_iterations": 0}
+        return {"factorizations": systems, "krylov_iterations": 0, "block_fallbacks": 0}
+    before = before or {"factorizations": 0, "krylov_iterations": 0, "block_fallbacks": 0}
     return {"factorizations": linear.factorizations - before["factorizations"],
-            "krylov_iterations": linear.iterations - before["krylov_iterations"]}
+            "krylov_iterations": linear.iterations - before["krylov_iterations"],
+            "block_fallbacks": getattr(linear, "fallbacks", 0) - before["block_fallbacks"]}

@@ -53,6 +53,9 @@ class FlowSolverSettings:
     #: ``transient_block_max_iterations`` iterations per step
     transient_solver: Literal["factorization", "block"] = "factorization"
     transient_block_max_iterations: int = 100
+    #: "block": solve a step on which FGMRes misses its tolerance with the sparse factorisation
+    #: (``factorization``) of its matrix instead of stopping (flow.linear_solver = "auto")
+    transient_block_fallback: bool = False
     #: the element length of τ_M's viscous limit 9(4ν/h²)²: "min_height", min(h, c·h_min) with h_min
     #: the element's smallest height and c = h/h_min of the regular simplex (ngsolve's h there, the
     #: wall-normal thickness in a wall layer); "volume", ngsolve's h = |det J|^(1/d) (several layer
