@@ -698,11 +698,11 @@ def sensitivity_study(out: Path) -> list[Check]:
 #: items of the committed report that are known to fail: an open result, not a regression, with
 #: where it is discussed (the report's test requires them to fail, so an entry goes once it passes)
 OPEN_FAILURES: dict[str, str] = {
-    "mesh_convergence": "no GCI of the default mesh exists or is within 2 % (rerun 2026-12-19 with the current physics): "
-                        "V grows from medium to 0.8 h by 3.1 % (10 g / 0°: 127.8 / 130.5 / 134.5 mm³, the steps growing, "
-                        "not monotonically convergent) and 2.6 % (20 g / 60°: 206.3 / 212.8 / 218.3 mm³, order 0.75); "
-                        "D moves by at most 0.25 % (observed orders above 6, outside [1, 4]); W's GCI is 2.4 % at 20 g / 60°. "
-                        "The converged resolution is finer than medium (issue 16)",
+    "mesh_convergence": "no GCI of the default mesh exists (rerun 2026-12-24 with the wall layers and the BDM1 velocity): "
+                        "from medium to 0.8 h V grows by 4.5 % (10 g / 0°: 135.8 / 131.0 / 136.9 mm³, not monotone) and "
+                        "1.1 % (20 g / 60°: 232.5 / 235.5 / 238.1 mm³, order 0.46); W moves by +1.5 % and −0.1 %, not "
+                        "monotone; D by at most 0.06 % (observed orders above 9, outside [1, 4]). The converged resolution "
+                        "is not shown (issue 16)",
     "time_step_convergence": "V's grid-convergence index at the default steps is 3.1 % (10 g / 0°) and 2.9 % (20 g / 60°), "
                              "above 2 %: halving Δt still adds ~1 % to V (observed orders 0.67 and 0.71 against the formal 1); "
                              "D and W are within 1.2 % (rerun 2026-12-19 with the current physics)",
