@@ -44,10 +44,13 @@ class Level:
     elements: int
 
 
-def _level(factor: float, run, start: float) -> Level:
-    """The :class:`Level` of ``run``, timed from ``start`` (perf_counter)."""
+def _level(factor: float, run, start: float, on_level: Callable[[Level], None] | None = None) -> Level:
+    """The :class:`Level` of ``run``, timed from ``start`` (perf_counter), handed to ``on_level`` if given."""
     damage = run.lesion.damage.to_mm()
-    return Level(factor, *(damage[name] for name in LESION_QUANTITIES), time.perf_counter() - start, run.mesh.ne)
+    level = Level(factor, *(damage[name] for name in LESION_QUANTITIES), time.perf_counter() - start, run.mesh.ne)
+    if on_level is not None:
+        on_level(level)
+    return level
 
 
 def with_time_steps(scenario: Scenario, factor: float) -> Scenario:
@@ -74,14 +77,8 @@ def time_step_levels(scenario: Scenario, factors: tuple[float, ...], threads: in
         variant = with_time_steps(scenario, factor)
         start = time.perf_counter()
         run = run_scenario(variant, threads=threads, configuration=configuration)
-        levels.append(_done(_level(factor, run, start), on_level))
+        levels.append(_level(factor, run, start, on_level))
     return levels
-
-
-def _done(level: Level, on_level: Callable[[Level], None] | None) -> Level:
-    if on_level is not None:
-        on_level(level)
-    return level
 
 
 def with_mesh_size(scenario: Scenario, factor: float) -> Scenario:
@@ -106,7 +103,7 @@ def mesh_levels(scenario: Scenario, factors: tuple[float, ...], threads: int | N
             configuration = configure(variant, StageLog())
             variant = with_calibrated_resistance(variant, configuration.meshed.mesh)
         run = run_scenario(variant, threads=threads, configuration=configuration)
-        levels.append(_done(_level(factor, run, start), on_level))
+        levels.append(_level(factor, run, start, on_level))
     return levels
 
 

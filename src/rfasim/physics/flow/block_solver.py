@@ -101,11 +101,12 @@ class BlockPreconditionedSolver:
                                   residuals=residuals)
         self.iterations += max(len(residuals) - 1, 0)
         out = rhs.CreateVector()
-        if (status != 0 or not np.all(np.isfinite(solution))) and self.fallback is not None:
+        missed = status != 0 or not np.all(np.isfinite(solution))
+        if missed and self.fallback is not None:
             self.fallbacks += 1
             out.data = self.fallback(matrix, self.freedofs) * rhs
             return out
-        if status != 0 or not np.all(np.isfinite(solution)):
+        if missed:
             reached = residuals[-1] / max(np.linalg.norm(rhs.FV().NumPy()[self.free]), 1e-300) if residuals else float("nan")
             raise MomentumSolveError(f"momentum step: block-preconditioned FGMRes reached a relative residual of "
                                      f"{reached:.2e} after {len(residuals) - 1} iterations, not {self.tolerance:.1e}")
