@@ -188,3 +188,38 @@ def test_the_impedance_change_splits_by_region_as_for_resistors_in_series():
     expected = lower_length / area * (1 / raised - 1 / sigma_lower)
     assert parts["lower"] == pytest.approx(expected, rel=1e-8)
     assert parts["upper"] == 0.0
+
+
+@pytest.mark.parametrize("pointwise", [False, True])
+def test_the_impedance_parts_add_up_to_the_discrete_change_on_a_curved_mesh(pointwise):
+    """The lead-field split at the form's own quadrature: with σ varying inside the elements of
+    a curved mesh (a warmed sphere in a box), its parts add up to the change of the computed
+    R_sys to the solver's tolerance, both integrated (the first assembly of a σ) and from the
+    values at the stiffness's points (from its second, CoefficientStiffness)."""
+    from netgen.occ import Z, Box, Glue, OCCGeometry, Pnt, Sphere
+
+    from rfasim.physics.electrical import ImpedanceReference, PotentialSolver
+
+    ball = Sphere(Pnt(0.5e-3, 0.5e-3, 0.5e-3), 0.3e-3).mat("ball")
+    box = (Box(Pnt(0, 0, 0), Pnt(1e-3, 1e-3, 1e-3)) - ball).mat("box")
+    box.faces.Max(Z).name, box.faces.Min(Z).name = "top", "bottom"
+    mesh = ng.Mesh(OCCGeometry(Glue([box, ball])).GenerateMesh(maxh=0.25e-3))
+    mesh.Curve(2)
+    solver = PotentialSolver(mesh, 1, driven="top", ground=None, robin="bottom", external_resistance=2e-4)
+    temperature = ng.GridFunction(ng.H1(mesh, order=1))
+    sigma = mesh.MaterialCF({"box": 0.4, "ball": 0.6}) * (1 + 0.02 * (temperature - 37))
+    frozen = ng.GridFunction(temperature.space)
+    frozen.Set(37.0)
+    reference = ImpedanceReference(mesh.MaterialCF({"box": 0.4, "ball": 0.6}) * (1 + 0.02 * (frozen - 37)),
+                                   solver.solve_at_power(mesh.MaterialCF({"box": 0.4, "ball": 0.6}), 1.0))
+    temperature.Set(37 + 4e4 * ((ng.x - 0.5e-3) ** 2 + (ng.y - 0.5e-3) ** 2 + ng.z**2) ** 0.5)
+    state = solver.solve_at_power(sigma, 30.0)
+    if pointwise:
+        temperature.Set(37 + 3e4 * ((ng.x - 0.5e-3) ** 2 + (ng.y - 0.5e-3) ** 2 + ng.z**2) ** 0.5)
+        state = solver.solve_at_power(sigma, 30.0)
+    assert (solver._reassembly is not None) == pointwise
+    parts = solver.impedance_change_by_material(reference, sigma, state)
+    change = state.impedance - reference.state.impedance
+    assert abs(change) > 0.05 * reference.state.impedance
+    assert sum(parts.values()) == pytest.approx(change, rel=1e-7)
+    assert parts["box"] < parts["ball"] < 0  # σ rose everywhere, and most in the larger, hotter box

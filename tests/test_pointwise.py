@@ -87,3 +87,40 @@ def test_an_unknown_term_kind_is_refused():
     form += space.TrialFunction() * space.TestFunction() * ng.dx
     with pytest.raises(ValueError, match="unknown term kind"):
         PointwiseMatrix(form.Assemble().mat, [("advection", ng.CF(1.0), ElementPoints(mesh, 2))])
+
+
+def test_element_forms_and_integrals_sum_to_the_symbolic_forms_per_subdomain():
+    """PointwiseMatrix.element_forms (stiffness and mass) summed over a subdomain's elements is
+    leftᵀ A right of the symbolic form there, ElementPoints.element_integrals summed is the
+    integral at the rule's order, on the curved mesh; the rules of orders 3 and 4 on the
+    tetrahedron are one (what HeatSolver reuses), those of 1 and 2 are not."""
+    mesh = _mesh(2)
+    space = ng.H1(mesh, order=1)
+    u, v = space.TnT()
+    bonus = curved_quadrature_bonus(mesh)
+    coefficient = 2.0 + ng.x * ng.y + ng.exp(ng.z)
+    left, right = ng.GridFunction(space), ng.GridFunction(space)
+    left.Set(ng.sin(2 * ng.x) + ng.z)
+    right.Set(ng.x * ng.y - ng.z**2)
+    stiffness_points, mass_points = ElementPoints(mesh, bonus), ElementPoints(mesh, 2 + bonus)
+    forms = {"stiffness": coefficient * ng.grad(u) * ng.grad(v) * ng.dx(bonus_intorder=bonus),
+             "mass": coefficient * u * v * ng.dx(bonus_intorder=bonus)}
+    whole = ng.BilinearForm(space)
+    whole += forms["stiffness"]
+    whole += forms["mass"]
+    whole.Assemble()
+    matrix = PointwiseMatrix(whole.mat, [("stiffness", coefficient, stiffness_points), ("mass", coefficient, mass_points)])
+    matrix.values()
+    for term, (kind, points) in enumerate((("stiffness", stiffness_points), ("mass", mass_points))):
+        form = ng.BilinearForm(space)
+        form += forms[kind]
+        product = left.vec.CreateVector()
+        product.data = form.Assemble().mat * right.vec
+        expected = ng.InnerProduct(left.vec, product)
+        per_element = matrix.element_forms(term, matrix.coefficient_values[term], left.vec.FV().NumPy(), right.vec.FV().NumPy())
+        assert per_element.sum() == pytest.approx(expected, rel=1e-12)
+    inside = mesh.Materials(mesh.GetMaterials()[0])
+    assert mass_points.element_integrals(mass_points.values(coefficient))[mass_points.materials == 0].sum() == pytest.approx(
+        ng.Integrate(coefficient, mesh, order=2 + bonus, definedon=inside), rel=1e-12)
+    assert ElementPoints(mesh, 3).same_rule(ElementPoints(mesh, 4))
+    assert not ElementPoints(mesh, 1).same_rule(ElementPoints(mesh, 2))

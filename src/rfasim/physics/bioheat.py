@@ -216,6 +216,11 @@ class HeatSolver:
         self._pointwise = pointwise and supports_pointwise(self.space)
         self._point_sets: dict[str, ElementPoints] = {}
         self._streamline_weights: np.ndarray | None = None  # the velocity's w·∇φ there (None: to be computed)
+        self._tau_values: np.ndarray | None = None  # τ at the "advected" points (None: to be evaluated)
+        #: the last step's source q (0: none), and its values at the "everywhere" points when
+        #: evaluated there (see source_power_by_material)
+        self._source: ng.CoefficientFunction | float = 0.0
+        self._source_values: np.ndarray | None = None
         self._step_matrix: PointwiseMatrix | None = None  # A_s from the quadrature points (see _step_part)
 
     @property
@@ -415,6 +420,7 @@ class HeatSolver:
         linear form."""
         v = self.space.TestFunction()
         heated = not (isinstance(source, (int, float)) and source == 0)
+        self._source, self._source_values = source, None
         lagged = self._rho_c * self._inverse_dt * self.lagged
         split = self._constant_parts is not None
         pointwise = split and self._pointwise
@@ -468,20 +474,44 @@ class HeatSolver:
         terms left out) from the integrands' values at the quadrature points
         (rfasim.physics.pointwise), at the orders of the linear form's terms: 2p + bonus, and one
         less for the term that sees v through its gradient (:meth:`_points`); the velocity's part
-        w·∇φ is recomputed after each change of the velocity."""
+        w·∇φ is recomputed after each change of the velocity. Where h = q and the two orders
+        have one rule (3 and 4 on the tetrahedron), τq is taken from q's values at the source's
+        points and τ's, evaluated once per τ."""
         loads = np.zeros(self.space.ndof)
         if self._variable_region is not None:
             points = self._points("variable")
             loads += points.load(points.values(lagged))
         if source is not None:
-            points = self._points("everywhere")
-            loads += points.load(points.values(ng.CF(source)))
+            everywhere = self._points("everywhere")
+            self._source_values = everywhere.values(ng.CF(source))
+            loads += everywhere.load(self._source_values)
         if supg_heat is not None:
             points = self._points("advected")
             if self._streamline_weights is None:
                 self._streamline_weights = points.streamline_weights(self.velocity)
-            loads += points.streamline_load(self._streamline_weights, points.values(self._tau * supg_heat))
+            if supg_heat is source and points.same_rule(self._points("everywhere")):  # τq from q's values there
+                if self._tau_values is None:
+                    self._tau_values = points.values(self._tau)
+                values = self._tau_values * self._source_values[points.elements]
+            else:
+                values = points.values(self._tau * supg_heat)
+            loads += points.streamline_load(self._streamline_weights, values)
         return loads
+
+    def source_power_by_material(self) -> dict[str, float]:
+        """∫_m q dx [W] of every subdomain m for the last step's source q (what its right-hand side
+        received), at that side's quadrature order 2p + bonus: from q's values at the points
+        where :meth:`_pointwise_loads` evaluated it, else integrated."""
+        materials = self.mesh.GetMaterials()
+        if isinstance(self._source, (int, float)) and self._source == 0:
+            return dict.fromkeys(materials, 0.0)
+        if self._source_values is None:
+            parts = ng.Integrate(ng.CF(self._source), self.mesh, order=2 * self.space.globalorder + self._dx_bonus,
+                                 region_wise=True)
+        else:
+            points = self._points("everywhere")
+            parts = np.bincount(points.materials, weights=points.element_integrals(self._source_values), minlength=len(materials))
+        return {material: float(part) for material, part in zip(materials, parts)}
 
     def stored_heat(self, previous: ng.GridFunction, following: ng.GridFunction, dt: float, order: int) -> float:
         """∫ ρc(Tⁿ) (Tⁿ⁺¹ − Tⁿ)/Δt dx [W] (``previous`` = Tⁿ, ``following`` = Tⁿ⁺¹), at quadrature
@@ -539,6 +569,8 @@ class HeatSolver:
             self._supg_parts = None
         for field, coefficient in (self._phase_coefficients if phase_stale else []) + self._step_coefficients:
             field.Set(coefficient)
+            if field is self._tau:
+                self._tau_values = None
         self._assemble_matrix()
         self._rhs = self._right_hand_side(source, phase_stale)  # kept for reaction()
         self._phase_dt = dt

@@ -20,9 +20,9 @@ so the integral over each subdomain is its part of the change
 (:meth:`PotentialSolver.impedance_change_by_material`). It holds for the Galerkin solutions as
 well: for the unit-voltage solutions u⁰, u, the difference u − u⁰ vanishes on the Dirichlet
 boundaries, so a_σ(u, u − u⁰) = a_σ⁰(u⁰, u − u⁰) = 0, G = a_σ(u, u) = I/V, and G − G⁰ =
-a_σ(u, u⁰) − a_σ⁰(u⁰, u) = ∫(σ − σ⁰)∇u·∇u⁰ (R's boundary term cancels); the parts add up to the
-change up to the solver's tolerance and the difference between the form's quadrature and the
-integral's.
+a_σ(u, u⁰) − a_σ⁰(u⁰, u) = ∫(σ − σ⁰)∇u·∇u⁰ (R's boundary term cancels). The integrals are taken
+with the form's own quadrature, so the parts add up to the change of the discrete R_sys to the
+solver's tolerance.
 
 With blood below the wall instead of the board (``domain.backing = "blood"``), that blood's side
 and bottom join Γout and nothing is grounded: current leaves through every outer boundary of
@@ -52,14 +52,17 @@ class PotentialState:
     potential: ng.GridFunction
     voltage: float
     current: float
-    #: ∫_Ω_m σ|∇Φ|² of every subdomain m [W]
-    power_by_material: dict[str, float]
+    #: ∫_Ω_m σ|∇Φ|² of every subdomain m [W]; None where the caller integrates it
+    #: (PotentialSolver.solve_at_power's ``integrate_power``)
+    power_by_material: dict[str, float] | None
     power_external: float  # R ∫Γout (σ∇Φ·n)² = ∫Γout Φ²/R
     target_power: float
 
     @property
     def power_volume(self) -> float:
         """∫ σ|∇Φ|² over the domain [W]."""
+        if self.power_by_material is None:
+            raise ValueError("the Joule power of this potential was not integrated (solve_at_power's integrate_power)")
         return float(sum(self.power_by_material.values()))
 
     @property
@@ -103,6 +106,8 @@ class PotentialSolver:
         self._reassembly: CoefficientStiffness | None = None  # its pointwise reassembly, from the second on
         # exact for the polynomial part of σ|∇Φ|² on curved elements up to the usual mapping error
         self._quadrature_order = 2 * order + 2
+        # NGSolve's for ∫σ∇u·∇v: p + p, less one per side seen through its gradient, + the bonus
+        self._form_quadrature_order = 2 * (order - 1) + curved_quadrature_bonus(mesh)
         # a boundary current is the reaction tested with a function that is 1 on that boundary: the
         # sum of the P1 hat functions there, i.e. the vertex dofs only (H1 numbers them first; the
         # hierarchical edge and face functions of order ≥ 2 are not part of the constant)
@@ -167,8 +172,11 @@ class PotentialSolver:
         solution.vec.data += self.linear.solve(matrix, rhs, initial=initial)
         return solution, matrix
 
-    def solve_at_power(self, sigma: ng.CoefficientFunction, power: float) -> PotentialState:
-        """Φ with V chosen so that the discrete energy Φᵀ A Φ (= ∫σ|∇Φ|² + ∫Γout Φ²/R) equals ``power``."""
+    def solve_at_power(self, sigma: ng.CoefficientFunction, power: float, integrate_power: bool = True) -> PotentialState:
+        """Φ with V chosen so that the discrete energy Φᵀ A Φ (= ∫σ|∇Φ|² + ∫Γout Φ²/R) equals
+        ``power``. ``integrate_power``: also integrate each subdomain's ∫σ|∇Φ|² (else
+        ``power_by_material`` is None, for a caller that integrates q = σ|∇Φ|² itself, such as
+        the heat step's right-hand side)."""
         dirichlet = self.mesh.BoundaryCF({self._driven_name: 1.0}, default=0.0)
         unit, matrix = self.solve(sigma, dirichlet, initial=self._last_unit)  # σ changes little between steps
         self._last_unit = unit.vec.CreateVector()
@@ -187,7 +195,7 @@ class PotentialSolver:
             voltage=scale,
             current=current,
             power_by_material=dict(zip(self.mesh.GetMaterials(), ng.Integrate(
-                (sigma * ng.grad(unit) ** 2).Compile(), self.mesh, order=order, region_wise=True))),
+                (sigma * ng.grad(unit) ** 2).Compile(), self.mesh, order=order, region_wise=True))) if integrate_power else None,
             power_external=ng.Integrate(
                 unit**2 / self.external_resistance, self.mesh, ng.BND, definedon=self.robin, order=order
             ),
@@ -197,12 +205,23 @@ class PotentialSolver:
     def impedance_change_by_material(self, reference: ImpedanceReference, sigma: ng.CoefficientFunction,
                                      state: PotentialState) -> dict[str, float]:
         """Each subdomain's part [Ω] of the change of R_sys from ``reference`` to the solution
-        ``state`` at ``sigma``: −∫_m (σ − σ⁰)∇Φ⁰·∇Φ dx / (I⁰ I) (module doc)."""
+        ``state`` at ``sigma``: −∫_m (σ − σ⁰)∇Φ⁰·∇Φ dx / (I⁰ I) (module doc), at the quadrature of
+        the form's ∫σ∇u·∇v: from the values of σ − σ⁰ at its points once they are mapped
+        (:class:`~rfasim.physics.pointwise.CoefficientStiffness`), else integrated."""
         before = reference.state
-        integrand = ((sigma - reference.conductivity) * ng.grad(before.potential) * ng.grad(state.potential)).Compile()
-        parts = ng.Integrate(integrand, self.mesh, order=self._quadrature_order, region_wise=True)
+        change = sigma - reference.conductivity
+        materials = self.mesh.GetMaterials()
+        if self._reassembly is None:
+            integrand = (change * ng.grad(before.potential) * ng.grad(state.potential)).Compile()
+            parts = ng.Integrate(integrand, self.mesh, order=self._form_quadrature_order, region_wise=True)
+        else:
+            points = self._reassembly.points
+            vertices = self.mesh.nv
+            per_element = self._reassembly.element_forms(points.values(change.Compile()), before.potential.vec.FV().NumPy()[:vertices],
+                                                         state.potential.vec.FV().NumPy()[:vertices])
+            parts = np.bincount(points.materials, weights=per_element, minlength=len(materials))
         scale = -1.0 / (before.current * state.current)
-        return {material: scale * float(part) for material, part in zip(self.mesh.GetMaterials(), parts)}
+        return {material: scale * float(part) for material, part in zip(materials, parts)}
 
     def ground_current(self, sigma: ng.CoefficientFunction, potential: ng.GridFunction) -> float:
         """Current [A] into the ground boundary: minus the discrete reaction −Σ_{i ∈ ground} (AΦ)_i

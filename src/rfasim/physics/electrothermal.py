@@ -9,6 +9,7 @@ temperatures of every step are kept, so the lesion of another cell-death profile
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Callable
@@ -324,10 +325,9 @@ class ElectroThermal:
             if power > 0:
                 self._lagged.vec.data = temperature.vec
                 sigma = self._sigma
-                solution = self.potential.solve_at_power(sigma, power)
+                solution = self.potential.solve_at_power(sigma, power, integrate_power=False)  # the heat step integrates q
                 potential_field = solution.potential
                 source = joule_heating(sigma, potential_field)
-                loop.max_power_error = max(loop.max_power_error, solution.power_error)
                 if math.isnan(loop.initial_impedance):
                     loop.initial_impedance = solution.impedance
                 circuit = (solution.voltage, solution.current, solution.impedance)
@@ -342,6 +342,9 @@ class ElectroThermal:
                 following = self.heat.step(temperature, step.dt, source, self.boundary_temperature)
             except FloatingPointError as error:
                 raise SolverDivergence(f"t = {step.t_end:.2f} s: {error}") from None
+            if solution is not None:
+                solution = dataclasses.replace(solution, power_by_material=self.heat.source_power_by_material())
+                loop.max_power_error = max(loop.max_power_error, solution.power_error)
             ledger = self.ledger.step(temperature, following, step.dt, solution)
             start = temperature.vec.FV().NumPy()[tissue_vertices]
             end = following.vec.FV().NumPy()[tissue_vertices]

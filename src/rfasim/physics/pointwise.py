@@ -43,12 +43,16 @@ def supports_pointwise(space: ng.FESpace) -> bool:
         np.all(mesh.ngmesh.Elements3D().NumPy()["type"] == int(ElementType.TET)))
 
 
+def element_materials(mesh: ng.Mesh) -> np.ndarray:
+    """The subdomain of every volume element, as its position in ``mesh.GetMaterials()``."""
+    return mesh.ngmesh.Elements3D().NumPy()["index"].astype(np.int64) - 1
+
+
 def element_mask(mesh: ng.Mesh, region: ng.Region | None) -> np.ndarray:
     """Which volume elements lie in ``region`` (None: all), as a boolean mask."""
     if region is None:
         return np.ones(mesh.ne, dtype=bool)
-    inside = np.array(list(region.Mask()), dtype=bool)
-    return inside[mesh.ngmesh.Elements3D().NumPy()["index"].astype(np.int64) - 1]
+    return np.array(list(region.Mask()), dtype=bool)[element_materials(mesh)]
 
 
 class ElementPoints:
@@ -60,12 +64,17 @@ class ElementPoints:
         count = len(rule.weights)
         chosen = np.ones(mesh.ne, dtype=bool) if mask is None else mask
         self.ndof = mesh.nv
+        #: the chosen elements' numbers, and their subdomains (element_materials)
+        self.elements = np.flatnonzero(chosen)
+        self.materials = element_materials(mesh)[self.elements]
         self.points = mesh.MapToAllElements(rule, ng.VOL).reshape(mesh.ne, count)[chosen].ravel()
         #: the P1 dofs (the vertices) of each chosen element, in its local order
         self.dofs = mesh.ngmesh.Elements3D().NumPy()["nodes"][chosen, :4].astype(np.int64) - 1
         #: w_q |det J_eq|, shape (elements, points)
         self.scale = np.abs(np.linalg.det(self._jacobians())) * np.asarray(rule.weights)
         reference = np.array([tuple(point) for point in rule.points])
+        #: the rule's points ξ_q on the reference tetrahedron, shape (points, 3)
+        self.reference_points = reference
         #: λ_a(ξ_q), shape (points, 4)
         self.shape_values = np.column_stack([reference, 1 - reference.sum(axis=1)])
 
@@ -79,6 +88,15 @@ class ElementPoints:
     def values(self, coefficient: ng.CoefficientFunction) -> np.ndarray:
         """The scalar ``coefficient`` at every point, shape (elements, points)."""
         return np.asarray(coefficient(self.points)).reshape(self.scale.shape)
+
+    def same_rule(self, other: ElementPoints) -> bool:
+        """Whether ``other`` maps the same reference points (its values at an element are this one's there)."""
+        return self.reference_points.shape == other.reference_points.shape and bool(
+            np.allclose(self.reference_points, other.reference_points, rtol=0, atol=1e-14))
+
+    def element_integrals(self, values: np.ndarray) -> np.ndarray:
+        """Σ_q g w|det J| on each chosen element for g = ``values`` (elements, points)."""
+        return np.einsum("eq,eq->e", self.scale, values)
 
     def positions(self, matrix: ng.SparseMatrixd) -> np.ndarray:
         """Where each element's 4 × 4 entries [test, trial] are among ``matrix``'s stored values, (elements, 16)."""
@@ -109,6 +127,8 @@ class PointwiseMatrix:
 
     def __init__(self, matrix: ng.SparseMatrixd, terms: list[tuple[Literal["stiffness", "mass"], ng.CoefficientFunction, ElementPoints]]):
         self.size = len(matrix.AsVector())
+        #: each term's coefficient at its points, as of the last values() (empty before)
+        self.coefficient_values: list[np.ndarray] = []
         self._terms = []
         for kind, coefficient, points in terms:
             if kind == "stiffness":
@@ -121,12 +141,24 @@ class PointwiseMatrix:
             self._terms.append((coefficient.Compile(), points, weights.reshape(*points.scale.shape, 16), points.positions(matrix).ravel()))
 
     def values(self) -> np.ndarray:
-        """Σ over the terms of Σ_q c(x_eq) (the term's weights)_eq, added into the stored entries."""
+        """Σ over the terms of Σ_q c(x_eq) (the term's weights)_eq, added into the stored entries;
+        each term's c(x_eq) is kept in :attr:`coefficient_values`."""
         total = np.zeros(self.size)
+        self.coefficient_values = []
         for coefficient, points, weights, positions in self._terms:
-            local = np.einsum("eq,eqk->ek", points.values(coefficient), weights)
+            self.coefficient_values.append(points.values(coefficient))
+            local = np.einsum("eq,eqk->ek", self.coefficient_values[-1], weights)
             total += np.bincount(positions, weights=local.ravel(), minlength=self.size)
         return total
+
+    def element_forms(self, term: int, values: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """The ``term``'s bilinear form with the coefficient ``values`` (elements, points) at its
+        points, between the P1 fields ``left`` and ``right`` (vertex values), on each of its
+        elements: Σ_q c_eq w|det J| ∇left·∇right (stiffness) or left·right (mass)."""
+        _, points, weights, _ = self._terms[term]
+        local = np.einsum("eq,eqk->ek", values, weights)
+        pairs = left[points.dofs][:, :, None] * right[points.dofs][:, None, :]
+        return np.einsum("ek,ek->e", local, pairs.reshape(len(points.dofs), 16))
 
 
 class CoefficientStiffness:
@@ -154,7 +186,19 @@ class CoefficientStiffness:
             fixed.Assemble()
             self._fixed[entry_positions(self.matrix, *fixed.mat.COO()[:2])] = fixed.mat.AsVector().FV().NumPy()
         # NGSolve's order for c ∇u·∇v with P1: 1 + 1, less one per side seen through its gradient, + bonus
-        self._volume = PointwiseMatrix(self.matrix, [("stiffness", coefficient, ElementPoints(space.mesh, bonus_order))])
+        #: the points of the stiffness term
+        self.points = ElementPoints(space.mesh, bonus_order)
+        self._volume = PointwiseMatrix(self.matrix, [("stiffness", coefficient, self.points)])
+
+    @property
+    def coefficient_values(self) -> np.ndarray:
+        """The coefficient at :attr:`points` as of the last :meth:`assemble`, (elements, points)."""
+        return self._volume.coefficient_values[0]
+
+    def element_forms(self, values: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """Σ_q c_eq w|det J| ∇left·∇right on each element for c = ``values`` at :attr:`points`
+        (the matrix's own quadrature) and the P1 fields ``left``, ``right`` (vertex values)."""
+        return self._volume.element_forms(0, values, left, right)
 
     def assemble(self) -> ng.BaseMatrix:
         """:attr:`matrix` with the coefficient's current values."""
