@@ -138,6 +138,7 @@ def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_as
     from netgen.occ import Z, Cylinder, Glue, OCCGeometry
 
     from rfasim.materials.constant import Constant
+    from rfasim.physics.pointwise import PiecewiseLaw
 
     lower = Cylinder((0.5, 0.5, 0), Z, r=0.5, h=0.5).mat("tissue")
     upper = Cylinder((0.5, 0.5, 0.5), Z, r=0.5, h=0.5).mat("blood")
@@ -145,8 +146,8 @@ def test_matrices_assembled_once_where_properties_are_constant_give_the_whole_as
     mesh.Curve(2)
     materials = build_scenario().materials
     laws = {"tissue": Tissue(materials.tissue, 37.0), "blood": Constant(materials.board)}
-    def piecewise(prop):
-        return lambda T: mesh.MaterialCF({name: getattr(law, prop)(T) for name, law in laws.items()})
+    def piecewise(prop):  # the split solver's pointwise terms evaluate it with numpy
+        return PiecewiseLaw(mesh, {name: getattr(law, prop) for name, law in laws.items()})
     speed = ng.Parameter(1.0)
     velocity = None if advected is None else speed * ng.CF((1e-3, 2e-4, 0.0))
     region = "blood" if advected == "blood" else None

@@ -212,14 +212,17 @@ def test_the_impedance_parts_add_up_to_the_discrete_change_on_a_curved_mesh(poin
     frozen.Set(37.0)
     reference = ImpedanceReference(mesh.MaterialCF({"box": 0.4, "ball": 0.6}) * (1 + 0.02 * (frozen - 37)),
                                    solver.solve_at_power(mesh.MaterialCF({"box": 0.4, "ball": 0.6}), 1.0))
-    temperature.Set(37 + 4e4 * ((ng.x - 0.5e-3) ** 2 + (ng.y - 0.5e-3) ** 2 + ng.z**2) ** 0.5)
-    state = solver.solve_at_power(sigma, 30.0)
-    if pointwise:
-        temperature.Set(37 + 3e4 * ((ng.x - 0.5e-3) ** 2 + (ng.y - 0.5e-3) ** 2 + ng.z**2) ** 0.5)
-        state = solver.solve_at_power(sigma, 30.0)
+    distance = ((ng.x - 0.5e-3) ** 2 + (ng.y - 0.5e-3) ** 2 + ng.z**2) ** 0.5
+    solved = []  # (temperature gradient [K/m], state)
+    for gradient in (4e4, 3e4) if pointwise else (4e4,):
+        temperature.Set(37 + gradient * distance)
+        solved.append((gradient, solver.solve_at_power(sigma, 30.0)))
     assert (solver._reassembly is not None) == pointwise
-    parts = solver.impedance_change_by_material(reference, sigma, state)
-    change = state.impedance - reference.state.impedance
-    assert abs(change) > 0.05 * reference.state.impedance
-    assert sum(parts.values()) == pytest.approx(change, rel=1e-7)
-    assert parts["box"] < parts["ball"] < 0  # σ rose everywhere, and most in the larger, hotter box
+    # the last state (σ's values from its assembly), then the first again (σ evaluated anew)
+    for gradient, state in reversed(solved):
+        temperature.Set(37 + gradient * distance)
+        parts = solver.impedance_change_by_material(reference, sigma, state)
+        change = state.impedance - reference.state.impedance
+        assert abs(change) > 0.05 * reference.state.impedance
+        assert sum(parts.values()) == pytest.approx(change, rel=1e-7)
+        assert parts["box"] < parts["ball"] < 0  # σ rose everywhere, and most in the larger, hotter box

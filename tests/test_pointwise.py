@@ -124,3 +124,31 @@ def test_element_forms_and_integrals_sum_to_the_symbolic_forms_per_subdomain():
         ng.Integrate(coefficient, mesh, order=2 + bonus, definedon=inside), rel=1e-12)
     assert ElementPoints(mesh, 3).same_rule(ElementPoints(mesh, 4))
     assert not ElementPoints(mesh, 1).same_rule(ElementPoints(mesh, 2))
+
+
+@pytest.mark.parametrize("curve_order", [1, 2])
+def test_numpy_values_at_the_points_are_ngsolves(curve_order):
+    """A FieldLaw (a PiecewiseLaw of a P1 field, times a Parameter) and the Joule heating
+    σ(T)|∇Φ|² of P1 fields, evaluated with numpy at the points (on curved elements ∇Φ at each
+    point), equal NGSolve's evaluation of their CoefficientFunctions to round-off."""
+    from rfasim.materials._math import exp
+    from rfasim.physics.electrical import JouleHeating, joule_heating
+    from rfasim.physics.pointwise import FieldLaw, PiecewiseLaw
+
+    mesh = _mesh(curve_order)
+    space = ng.H1(mesh, order=1)
+    temperature, potential = ng.GridFunction(space), ng.GridFunction(space)
+    temperature.Set(37 + 50 * ng.x * ng.z)
+    potential.Set(ng.sin(2 * ng.x) * ng.exp(ng.y) + ng.z)
+    law = PiecewiseLaw(mesh, {mesh.GetMaterials()[0]: lambda t: 0.5 * (1 + 0.015 * (t - 37)) + 0.1 * exp(0.01 * t)})
+    scale = ng.Parameter(3.0)
+    points = ElementPoints(mesh, 2 + curved_quadrature_bonus(mesh))
+    coefficient = FieldLaw(law, temperature, scale)
+    heating = joule_heating(FieldLaw(law, temperature), potential)
+    assert isinstance(heating, JouleHeating)
+    for field in (coefficient, heating):
+        expected = points.values(field.cf)
+        assert np.abs(points.values(field) - expected).max() <= 1e-13 * np.abs(expected).max()
+    assert np.all(points.values(coefficient) == 3.0 * points.values(FieldLaw(law, temperature)))
+    with pytest.raises(ValueError, match="P1"):
+        FieldLaw(law, ng.GridFunction(ng.H1(mesh, order=2)))

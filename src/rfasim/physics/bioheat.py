@@ -43,8 +43,11 @@ import numpy as np
 
 from rfasim.geometry.meshing import vertex_positions
 from rfasim.physics.fem import STEP_KRYLOV_TOLERANCE, ReusedFactorization, curved_quadrature_bonus, entry_positions
-from rfasim.physics.pointwise import ElementPoints, PointwiseMatrix, element_mask, supports_pointwise
+from rfasim.physics.pointwise import (Coefficient, ElementPoints, FieldLaw, PiecewiseLaw, PointwiseMatrix, as_coefficient,
+                                      element_mask, supports_pointwise)
 
+#: a property as a function of the temperature field; a PiecewiseLaw is also evaluated with
+#: numpy at the pointwise terms' points (rfasim.physics.pointwise)
 PropertyLaw = Callable[[ng.CoefficientFunction], ng.CoefficientFunction]
 
 
@@ -217,11 +220,13 @@ class HeatSolver:
         self._point_sets: dict[str, ElementPoints] = {}
         self._streamline_weights: np.ndarray | None = None  # the velocity's w·∇φ there (None: to be computed)
         self._tau_values: np.ndarray | None = None  # τ at the "advected" points (None: to be evaluated)
+        self._inflow_load: np.ndarray | None = None  # ∫_in β T_in v ds (pointwise right-hand sides; None: to be assembled)
         #: the last step's source q (0: none), and its values at the "everywhere" points when
         #: evaluated there (see source_power_by_material)
-        self._source: ng.CoefficientFunction | float = 0.0
+        self._source: Coefficient | float = 0.0
         self._source_values: np.ndarray | None = None
         self._step_matrix: PointwiseMatrix | None = None  # A_s from the quadrature points (see _step_part)
+        self._pointwise_mass: ng.CoefficientFunction | FieldLaw | None = None  # see _variable_mass
 
     @property
     def _advects_stabilised(self) -> bool:
@@ -241,6 +246,7 @@ class HeatSolver:
         self._phase_dt = None
         self._velocity_part = None
         self._streamline_weights = None
+        self._inflow_load = None
 
     def _supg_weight(self) -> ng.CoefficientFunction:
         return supg_weight(self.velocity, self._rho_c, self._k, 1 / self._inverse_dt)
@@ -367,11 +373,25 @@ class HeatSolver:
             terms = []
             if self._variable_region is not None:
                 points = self._points("variable")
-                terms += [("mass", self._rho_c * self._inverse_dt, points), ("stiffness", self._k, points)]
+                terms += [("mass", self._variable_mass(), points),
+                          ("stiffness", self._lagged_law(self.conductivity), points)]
             if self._crosswind is not None:
                 terms.append(("stiffness", self._crosswind, self._points("crosswind")))
             self._step_matrix = PointwiseMatrix(self.form.mat, terms)
         return self._step_matrix.values()
+
+    def _variable_mass(self) -> ng.CoefficientFunction | FieldLaw:
+        """ρc(Tⁿ)/Δt of the pointwise terms (one coefficient for the matrix and the load)."""
+        if self._pointwise_mass is None:
+            self._pointwise_mass = self._lagged_law(self.heat_capacity, self._inverse_dt)
+        return self._pointwise_mass
+
+    def _lagged_law(self, law: PropertyLaw, scale: ng.Parameter | None = None) -> ng.CoefficientFunction | FieldLaw:
+        """scale · law(Tⁿ) for a pointwise term: a FieldLaw (numpy at the points) where ``law`` is a
+        PiecewiseLaw, else its CoefficientFunction."""
+        if isinstance(law, PiecewiseLaw):
+            return FieldLaw(law, self.lagged, 1.0 if scale is None else scale)
+        return law(self.lagged) if scale is None else scale * law(self.lagged)
 
     def _refresh_phase_parts(self) -> None:
         """Assemble A_w if the velocity changed, A_τ and S if it or Δt did (see _assemble_matrix;
@@ -409,7 +429,7 @@ class HeatSolver:
         conductivity, mass = parts[0], parts[1] - parts[0]
         return mass, conductivity
 
-    def _right_hand_side(self, source: ng.CoefficientFunction | float, phase_stale: bool) -> ng.BaseVector:
+    def _right_hand_side(self, source: Coefficient | float, phase_stale: bool) -> ng.BaseVector:
         """f_i = ∫ (ρc(Tⁿ) Tⁿ/Δt + q) v_i dx + ∫_adv τ (ρc Tⁿ/Δt + q)(w·∇v_i) dx + ∫_in β T_in v_i ds.
 
         Where M_c is assembled once (constant regions), its Tⁿ part there is (1/Δt) M_c Tⁿ, and
@@ -424,7 +444,9 @@ class HeatSolver:
         lagged = self._rho_c * self._inverse_dt * self.lagged
         split = self._constant_parts is not None
         pointwise = split and self._pointwise
-        supg_heat = lagged + source if self._supg_mass_form is None else source if heated else None
+        if not pointwise:
+            source = as_coefficient(source)  # the linear form's
+        supg_heat = lagged + as_coefficient(source) if self._supg_mass_form is None else source if heated else None
         if not self._advects_stabilised:
             supg_heat = None
         linear = ng.LinearForm(self.space)
@@ -437,9 +459,8 @@ class HeatSolver:
                 linear += (source * v).Compile() * self._dx
         if supg_heat is not None and not pointwise:
             linear += (self._tau * supg_heat * (self.velocity * ng.grad(v))).Compile() * self._advected_measure(0)
-        if self.inflow is not None:
-            boundary, beta, inflow_temperature = self.inflow
-            linear += beta * inflow_temperature * v * ng.ds(definedon=self.mesh.Boundaries(boundary))
+        if self.inflow is not None and not pointwise:
+            linear += self._inflow_load_term()
         linear.Assemble()
         if not split:
             return linear.vec
@@ -453,8 +474,17 @@ class HeatSolver:
         rhs = linear.vec.CreateVector()
         rhs.data = linear.vec + self._lagged_operator * self.lagged.vec
         if pointwise:
-            rhs.FV().NumPy()[:] += self._pointwise_loads(lagged, source if heated else None, supg_heat)
+            rhs.FV().NumPy()[:] += self._pointwise_loads(source if heated else None, supg_heat)
+            if self.inflow is not None:
+                if self._inflow_load is None:  # assembled again after a change of β (velocity_changed)
+                    self._inflow_load = ng.LinearForm(self._inflow_load_term()).Assemble().vec.FV().NumPy().copy()
+                rhs.FV().NumPy()[:] += self._inflow_load
         return rhs
+
+    def _inflow_load_term(self) -> ng.comp.SumOfIntegrals:
+        """∫_in β T_in v ds."""
+        boundary, beta, inflow_temperature = self.inflow
+        return beta * inflow_temperature * self.space.TestFunction() * ng.ds(definedon=self.mesh.Boundaries(boundary))
 
     def _points(self, where: str) -> ElementPoints:
         """The quadrature points of the pointwise terms (mapped on first use), at their orders in
@@ -468,8 +498,7 @@ class HeatSolver:
             self._point_sets[where] = ElementPoints(self.mesh, order, element_mask(self.mesh, region))
         return self._point_sets[where]
 
-    def _pointwise_loads(self, lagged: ng.CoefficientFunction, source: ng.CoefficientFunction | None,
-                         supg_heat: ng.CoefficientFunction | None) -> np.ndarray:
+    def _pointwise_loads(self, source: Coefficient | float | None, supg_heat: Coefficient | float | None) -> np.ndarray:
         """∫_var (ρc Tⁿ/Δt) v_i dx + ∫ q v_i dx + ∫_adv τ h (w·∇v_i) dx (h = ``supg_heat``; None
         terms left out) from the integrands' values at the quadrature points
         (rfasim.physics.pointwise), at the orders of the linear form's terms: 2p + bonus, and one
@@ -478,12 +507,12 @@ class HeatSolver:
         have one rule (3 and 4 on the tetrahedron), τq is taken from q's values at the source's
         points and τ's, evaluated once per τ."""
         loads = np.zeros(self.space.ndof)
-        if self._variable_region is not None:
+        if self._variable_region is not None:  # ρc(Tⁿ)/Δt · Tⁿ, Tⁿ at the points from its (P1) vertex values
             points = self._points("variable")
-            loads += points.load(points.values(lagged))
+            loads += points.load(points.values(self._variable_mass()) * points.interpolate(self.lagged.vec.FV().NumPy()))
         if source is not None:
             everywhere = self._points("everywhere")
-            self._source_values = everywhere.values(ng.CF(source))
+            self._source_values = everywhere.values(source)
             loads += everywhere.load(self._source_values)
         if supg_heat is not None:
             points = self._points("advected")
@@ -494,7 +523,7 @@ class HeatSolver:
                     self._tau_values = points.values(self._tau)
                 values = self._tau_values * self._source_values[points.elements]
             else:
-                values = points.values(self._tau * supg_heat)
+                values = points.values(self._tau * as_coefficient(supg_heat))
             loads += points.streamline_load(self._streamline_weights, values)
         return loads
 
@@ -506,7 +535,7 @@ class HeatSolver:
         if isinstance(self._source, (int, float)) and self._source == 0:
             return dict.fromkeys(materials, 0.0)
         if self._source_values is None:
-            parts = ng.Integrate(ng.CF(self._source), self.mesh, order=2 * self.space.globalorder + self._dx_bonus,
+            parts = ng.Integrate(ng.CF(as_coefficient(self._source)), self.mesh, order=2 * self.space.globalorder + self._dx_bonus,
                                  region_wise=True)
         else:
             points = self._points("everywhere")
@@ -517,7 +546,8 @@ class HeatSolver:
         """∫ ρc(Tⁿ) (Tⁿ⁺¹ − Tⁿ)/Δt dx [W] (``previous`` = Tⁿ, ``following`` = Tⁿ⁺¹), at quadrature
         ``order``. Over the constant regions, once M_c is assembled, it is 1ᵀM_c (Tⁿ⁺¹ − Tⁿ)/Δt:
         ρc(Tⁿ⁺¹ − Tⁿ) det J is a polynomial of degree p + 3(g − 1) on an element of geometry order g,
-        which both M_c's rule and ``order`` ≥ 2p + 2(g − 1) integrate exactly for p, g ≤ 2."""
+        which both M_c's rule and ``order`` ≥ 2p + 2(g − 1) integrate exactly for p, g ≤ 2. Over the
+        others, where ``order`` is that of their pointwise terms, it is summed at their points."""
         change = (following - previous) / dt
         if self._constant_parts is None:
             return float(ng.Integrate(self.heat_capacity(previous) * change, self.mesh, order=order))
@@ -526,10 +556,14 @@ class HeatSolver:
             self._constant_mass_weights = np.bincount(np.asarray(columns), weights=self._constant_parts[0],
                                                       minlength=self.space.ndof)
         stored = float(self._constant_mass_weights @ (following.vec.FV().NumPy() - previous.vec.FV().NumPy())) / dt
-        if self._variable_region is not None:
-            stored += float(ng.Integrate(self.heat_capacity(previous) * change, self.mesh, order=order,
-                                         definedon=self._variable_region))
-        return stored
+        if self._variable_region is None:
+            return stored
+        points = self._points("variable") if self._pointwise else None
+        if points is not None and points.order == order and isinstance(self.heat_capacity, PiecewiseLaw):  # at its points
+            difference = points.interpolate(following.vec.FV().NumPy() - previous.vec.FV().NumPy())
+            return stored + float(points.element_integrals(FieldLaw(self.heat_capacity, previous).at(points) * difference).sum()) / dt
+        return stored + float(ng.Integrate(self.heat_capacity(previous) * change, self.mesh, order=order,
+                                           definedon=self._variable_region))
 
     def inflow_heat(self, temperature: ng.CoefficientFunction | float) -> float:
         """Heat the inflow condition adds at ``temperature`` (a field or a value) [W]:
@@ -556,10 +590,12 @@ class HeatSolver:
         self,
         previous: ng.GridFunction,
         dt: float,
-        source: ng.CoefficientFunction | float,
+        source: Coefficient | float,
         boundary_values: ng.CoefficientFunction,
     ) -> ng.GridFunction:
-        """Tⁿ⁺¹ from Tⁿ = ``previous``; ``boundary_values`` gives T_D on the Dirichlet boundaries."""
+        """Tⁿ⁺¹ from Tⁿ = ``previous`` with the heat source ``source`` [W/m³] (a PointCoefficient is
+        evaluated with numpy at the right-hand side's points); ``boundary_values`` gives T_D on the
+        Dirichlet boundaries."""
         self.lagged.vec.data = previous.vec
         self._inverse_dt.Set(1 / dt)
         if self._gradient_length is not None:
@@ -586,5 +622,5 @@ class HeatSolver:
         if self._residual_form:  # the next step's residual is that of this step's equation
             self._before.vec.data = previous.vec
             self._inverse_previous_dt.Set(1 / dt)
-            self._lagged_source.Set(source)
+            self._lagged_source.Set(as_coefficient(source))
         return following

@@ -42,7 +42,12 @@ import numpy as np
 from rfasim.config.schema import Scenario
 from rfasim.geometry import names
 from rfasim.physics.fem import STEP_KRYLOV_TOLERANCE, ReusedFactorization, curved_quadrature_bonus, free_mask
-from rfasim.physics.pointwise import CoefficientStiffness, supports_pointwise
+from rfasim.physics.pointwise import CoefficientStiffness, ElementPoints, FieldLaw, as_coefficient, supports_pointwise
+
+
+#: σ [S/m]: a CoefficientFunction, or a law of a P1 field that the pointwise reassembly
+#: evaluates with numpy (rfasim.physics.pointwise.FieldLaw)
+Conductivity = ng.CoefficientFunction | FieldLaw
 
 
 @dataclass
@@ -82,8 +87,8 @@ class ImpedanceReference:
     """The circuit at a reference conductivity σ⁰ (the start of the ablation), against which
     :meth:`PotentialSolver.impedance_change_by_material` splits a change of R_sys."""
 
-    #: σ⁰, a coefficient that no longer changes [S/m]
-    conductivity: ng.CoefficientFunction
+    #: σ⁰, a coefficient that no longer changes [S/m] (evaluated as σ is, so that σ = σ⁰ gives 0)
+    conductivity: Conductivity
     #: Φ⁰ and I⁰ at σ⁰, at any power (the change scales with Φ⁰/I⁰) [V], [A]
     state: PotentialState
 
@@ -101,8 +106,13 @@ class PotentialSolver:
         self._driven_name = driven
         self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True, tolerance=STEP_KRYLOV_TOLERANCE)
         self._last_unit: ng.BaseVector | None = None  # the last V = 1 solution (solve_at_power)
+        self._unit_boundary: ng.GridFunction | None = None  # its boundary values
+        #: the σ and the potential of the last solve_at_power, whose σ values at the stiffness's
+        #: points are its reassembly's (impedance_change_by_material)
+        self._last_solved: tuple[Conductivity, ng.GridFunction] | None = None
+        self._reference_values: tuple[ImpedanceReference, np.ndarray] | None = None  # σ⁰ there
         self._form: ng.BilinearForm | None = None  # the form of the last σ (see _matrix)
-        self._form_sigma: ng.CoefficientFunction | None = None
+        self._form_sigma: Conductivity | None = None
         self._reassembly: CoefficientStiffness | None = None  # its pointwise reassembly, from the second on
         # exact for the polynomial part of σ|∇Φ|² on curved elements up to the usual mapping error
         self._quadrature_order = 2 * order + 2
@@ -118,7 +128,7 @@ class PotentialSolver:
         dofs = np.flatnonzero(free_mask(self.space.GetDofs(region)))
         return dofs[dofs < self.mesh.nv]
 
-    def _matrix(self, sigma: ng.CoefficientFunction) -> ng.BaseMatrix:
+    def _matrix(self, sigma: Conductivity) -> ng.BaseMatrix:
         """The matrix of ∫σ∇u·∇v + ∫Γout u v/R with σ's current values. The form is built once per
         σ object: a caller whose σ reads a field that changes between solves passes the same
         coefficient each time. From its second assembly on, σ on a P1 tetrahedral mesh is reassembled from its values
@@ -137,27 +147,31 @@ class PotentialSolver:
         u, v = self.space.TnT()
         return 1 / self.external_resistance * u * v, ng.ds(definedon=self.robin, bonus_intorder=curved_quadrature_bonus(self.mesh))
 
-    def _form_of(self, sigma: ng.CoefficientFunction) -> ng.BilinearForm:
+    def _form_of(self, sigma: Conductivity) -> ng.BilinearForm:
         u, v = self.space.TnT()
         form = ng.BilinearForm(self.space, symmetric=True)
-        form += (sigma * ng.grad(u) * ng.grad(v)).Compile() * ng.dx(bonus_intorder=curved_quadrature_bonus(self.mesh))
+        form += (as_coefficient(sigma) * ng.grad(u) * ng.grad(v)).Compile() * ng.dx(bonus_intorder=curved_quadrature_bonus(self.mesh))
         robin, measure = self._robin_term()
         form += robin * measure
         return form
 
     def solve(
         self,
-        sigma: ng.CoefficientFunction,
-        dirichlet: ng.CoefficientFunction,
+        sigma: Conductivity,
+        dirichlet: ng.CoefficientFunction | ng.GridFunction,
         source: ng.CoefficientFunction | None = None,
         robin_data: ng.CoefficientFunction | None = None,
         initial: ng.BaseVector | None = None,
     ) -> tuple[ng.GridFunction, ng.BaseMatrix]:
         """Solve ∫σ∇Φ·∇v + ∫Γout Φv/R = ∫f v − ∫Γout g v with Φ = ``dirichlet`` on the Dirichlet
-        boundaries; ``initial``: a guess of Φ (its free dofs) for the Krylov solver."""
+        boundaries (a CoefficientFunction, set there; or a field of this space already holding
+        those values, copied); ``initial``: a guess of Φ (its free dofs) for the Krylov solver."""
         matrix = self._matrix(sigma)
         solution = ng.GridFunction(self.space)
-        solution.Set(dirichlet, ng.BND)
+        if isinstance(dirichlet, ng.GridFunction):
+            solution.vec.data = dirichlet.vec
+        else:
+            solution.Set(dirichlet, ng.BND)
         rhs = solution.vec.CreateVector()
         rhs[:] = 0
         if source is not None or robin_data is not None:
@@ -172,13 +186,15 @@ class PotentialSolver:
         solution.vec.data += self.linear.solve(matrix, rhs, initial=initial)
         return solution, matrix
 
-    def solve_at_power(self, sigma: ng.CoefficientFunction, power: float, integrate_power: bool = True) -> PotentialState:
+    def solve_at_power(self, sigma: Conductivity, power: float, integrate_power: bool = True) -> PotentialState:
         """Φ with V chosen so that the discrete energy Φᵀ A Φ (= ∫σ|∇Φ|² + ∫Γout Φ²/R) equals
         ``power``. ``integrate_power``: also integrate each subdomain's ∫σ|∇Φ|² (else
         ``power_by_material`` is None, for a caller that integrates q = σ|∇Φ|² itself, such as
         the heat step's right-hand side)."""
-        dirichlet = self.mesh.BoundaryCF({self._driven_name: 1.0}, default=0.0)
-        unit, matrix = self.solve(sigma, dirichlet, initial=self._last_unit)  # σ changes little between steps
+        if self._unit_boundary is None:  # V = 1 on the electrode, 0 on the ground: set once
+            self._unit_boundary = ng.GridFunction(self.space)
+            self._unit_boundary.Set(self.mesh.BoundaryCF({self._driven_name: 1.0}, default=0.0), ng.BND)
+        unit, matrix = self.solve(sigma, self._unit_boundary, initial=self._last_unit)  # σ changes little between steps
         self._last_unit = unit.vec.CreateVector()
         self._last_unit.data = unit.vec
         flux = unit.vec.CreateVector()
@@ -189,41 +205,47 @@ class PotentialSolver:
         scale = float(np.sqrt(power / energy))
         current = float(np.sum(flux.FV().NumPy()[self._driven_dofs])) * scale
         unit.vec.data *= scale
+        self._last_solved = (sigma, unit)
         order = self._quadrature_order
         return PotentialState(
             potential=unit,
             voltage=scale,
             current=current,
             power_by_material=dict(zip(self.mesh.GetMaterials(), ng.Integrate(
-                (sigma * ng.grad(unit) ** 2).Compile(), self.mesh, order=order, region_wise=True))) if integrate_power else None,
+                (as_coefficient(sigma) * ng.grad(unit) ** 2).Compile(), self.mesh, order=order, region_wise=True))) if integrate_power else None,
             power_external=ng.Integrate(
                 unit**2 / self.external_resistance, self.mesh, ng.BND, definedon=self.robin, order=order
             ),
             target_power=power,
         )
 
-    def impedance_change_by_material(self, reference: ImpedanceReference, sigma: ng.CoefficientFunction,
+    def impedance_change_by_material(self, reference: ImpedanceReference, sigma: Conductivity,
                                      state: PotentialState) -> dict[str, float]:
         """Each subdomain's part [Ω] of the change of R_sys from ``reference`` to the solution
         ``state`` at ``sigma``: −∫_m (σ − σ⁰)∇Φ⁰·∇Φ dx / (I⁰ I) (module doc), at the quadrature of
         the form's ∫σ∇u·∇v: from the values of σ − σ⁰ at its points once they are mapped
-        (:class:`~rfasim.physics.pointwise.CoefficientStiffness`), else integrated."""
+        (:class:`~rfasim.physics.pointwise.CoefficientStiffness`; σ⁰'s evaluated once per
+        reference, and for the last state solved σ's are those its matrix was assembled with),
+        else integrated."""
         before = reference.state
-        change = sigma - reference.conductivity
         materials = self.mesh.GetMaterials()
         if self._reassembly is None:
-            integrand = (change * ng.grad(before.potential) * ng.grad(state.potential)).Compile()
+            integrand = ((as_coefficient(sigma) - as_coefficient(reference.conductivity)) * ng.grad(before.potential) * ng.grad(state.potential)).Compile()
             parts = ng.Integrate(integrand, self.mesh, order=self._form_quadrature_order, region_wise=True)
         else:
             points = self._reassembly.points
+            if self._reference_values is None or self._reference_values[0] is not reference:
+                self._reference_values = (reference, points.values(reference.conductivity))
+            last = self._last_solved is not None and self._last_solved[0] is sigma and self._last_solved[1] is state.potential
+            values = self._reassembly.coefficient_values if last else points.values(sigma)
             vertices = self.mesh.nv
-            per_element = self._reassembly.element_forms(points.values(change.Compile()), before.potential.vec.FV().NumPy()[:vertices],
+            per_element = self._reassembly.element_forms(values - self._reference_values[1], before.potential.vec.FV().NumPy()[:vertices],
                                                          state.potential.vec.FV().NumPy()[:vertices])
             parts = np.bincount(points.materials, weights=per_element, minlength=len(materials))
         scale = -1.0 / (before.current * state.current)
         return {material: scale * float(part) for material, part in zip(materials, parts)}
 
-    def ground_current(self, sigma: ng.CoefficientFunction, potential: ng.GridFunction) -> float:
+    def ground_current(self, sigma: Conductivity, potential: ng.GridFunction) -> float:
         """Current [A] into the ground boundary: minus the discrete reaction −Σ_{i ∈ ground} (AΦ)_i
         (0 without a ground)."""
         flux = potential.vec.CreateVector()
@@ -249,6 +271,22 @@ def _area(mesh: ng.Mesh, boundaries: tuple[str, ...]) -> float:
     return ng.Integrate(1.0, mesh, ng.BND, definedon=mesh.Boundaries("|".join(boundaries)))
 
 
-def joule_heating(sigma: ng.CoefficientFunction, potential: ng.GridFunction) -> ng.CoefficientFunction:
-    """Heat source q = σ|∇Φ|² [W/m³]."""
-    return sigma * ng.grad(potential) ** 2
+class JouleHeating:
+    """q = σ|∇Φ|² [W/m³] for σ a law of a P1 field and a P1 potential Φ: its CoefficientFunction
+    (:attr:`cf`), and its values at quadrature points with numpy (a PointCoefficient: σ from
+    the field's vertex values, ∇Φ from Φ's)."""
+
+    def __init__(self, sigma: FieldLaw, potential: ng.GridFunction):
+        self.sigma, self.potential = sigma, potential
+        self.cf = sigma.cf * ng.grad(potential) ** 2
+
+    def at(self, points: ElementPoints) -> np.ndarray:
+        return self.sigma.at(points) * points.gradient_squares(self.potential.vec.FV().NumPy())
+
+
+def joule_heating(sigma: Conductivity, potential: ng.GridFunction) -> JouleHeating | ng.CoefficientFunction:
+    """Heat source q = σ|∇Φ|² [W/m³]: a JouleHeating where σ is a FieldLaw and Φ is P1, else the
+    CoefficientFunction."""
+    if isinstance(sigma, FieldLaw) and potential.space.globalorder == 1:
+        return JouleHeating(sigma, potential)
+    return as_coefficient(sigma) * ng.grad(potential) ** 2

@@ -29,6 +29,7 @@ from rfasim.physics.electrical import ImpedanceReference, joule_heating, scenari
 from rfasim.physics.flow import AdvectingVelocity, FlowField
 from rfasim.physics.flow.projection import advecting_space
 from rfasim.physics.ledger import EnergyLedger, power_regions
+from rfasim.physics.pointwise import FieldLaw, PiecewiseLaw
 from rfasim.physics.series import FieldRecorder, FieldSeries
 from rfasim.units import mm
 
@@ -235,16 +236,15 @@ class ElectroThermal:
         order = scenario.mesh.element_order
         laws = laws_by_subdomain(scenario)
 
-        def piecewise(prop: str) -> Callable[[ng.CoefficientFunction], ng.CoefficientFunction]:
-            return lambda temperature: mesh.MaterialCF(
-                {name: getattr(law, prop)(temperature) for name, law in laws.items()}
-            )
+        def piecewise(prop: str) -> PiecewiseLaw:
+            return PiecewiseLaw(mesh, {name: getattr(law, prop) for name, law in laws.items()})
 
         self.conductivity = piecewise("electrical_conductivity")
         #: σ(Tⁿ) of the step: one coefficient reading the lagged field, so that the potential
-        #: solver keeps its form between steps (PotentialSolver._matrix)
+        #: solver keeps its form between steps (PotentialSolver._matrix); for P1 a FieldLaw,
+        #: which its pointwise reassembly evaluates with numpy
         self._lagged = ng.GridFunction(ng.H1(mesh, order=order), "lagged temperature")
-        self._sigma = self.conductivity(self._lagged)
+        self._sigma = FieldLaw(self.conductivity, self._lagged) if order == 1 else self.conductivity(self._lagged)
         self.potential = scenario_potential(mesh, scenario)
         thermal = scenario.thermal
         # the saline brings its temperature in with it, weakly, where and while it flows in
@@ -406,7 +406,8 @@ class ElectroThermal:
         (rfasim.physics.electrical)."""
         frozen = self._field(self.heat.space, temperature.vec.FV().NumPy().copy())
         self._lagged.vec.data = temperature.vec
-        return ImpedanceReference(self.conductivity(frozen), self.potential.solve_at_power(self._sigma, 1.0))
+        reference = FieldLaw(self.conductivity, frozen) if isinstance(self._sigma, FieldLaw) else self.conductivity(frozen)
+        return ImpedanceReference(reference, self.potential.solve_at_power(self._sigma, 1.0))
 
     def initial_temperature(self) -> ng.GridFunction:
         """Body temperature; with flow, the irrigation channel already holds saline (the catheter

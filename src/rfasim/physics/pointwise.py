@@ -23,7 +23,7 @@ symbolic forms' to round-off (tests/test_pointwise.py, tests/test_bioheat.py).
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Callable, Literal, Protocol
 
 import ngsolve as ng
 import numpy as np
@@ -34,6 +34,66 @@ from rfasim.physics.fem import entry_positions
 #: the gradients of NGSolve's P1 shape functions on its reference tetrahedron (vertices
 #: (1,0,0), (0,1,0), (0,0,1), (0,0,0)): λ_0 = ξ, λ_1 = η, λ_2 = ζ, λ_3 = 1 − ξ − η − ζ
 REFERENCE_GRADIENTS = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, -1.0, -1.0]])
+
+
+class PointCoefficient(Protocol):
+    """A coefficient that is evaluated at the quadrature points with numpy (:meth:`at`), beside its
+    CoefficientFunction (:attr:`cf`) for the symbolic forms; :meth:`ElementPoints.values` uses
+    ``at``. Its values are those of ``cf`` to round-off."""
+
+    cf: ng.CoefficientFunction
+
+    def at(self, points: ElementPoints) -> np.ndarray:
+        """The values at every point, shape (elements, points)."""
+        ...
+
+
+Coefficient = ng.CoefficientFunction | PointCoefficient
+
+
+class PiecewiseLaw:
+    """A property that is a law of temperature in each subdomain, c = law_m(T) in subdomain m
+    (0 where none is given). Called with a temperature CoefficientFunction it is NGSolve's
+    MaterialCF of the laws; :meth:`at` evaluates it with numpy at the quadrature points (the laws
+    take arrays as well, rfasim.materials._math)."""
+
+    def __init__(self, mesh: ng.Mesh, laws: dict[str, Callable[[Any], Any]]):
+        self.mesh = mesh
+        self.laws = laws
+        self._by_index = [laws.get(name) for name in mesh.GetMaterials()]
+
+    def __call__(self, temperature: ng.CoefficientFunction) -> ng.CoefficientFunction:
+        return self.mesh.MaterialCF({name: law(temperature) for name, law in self.laws.items()})
+
+    def at(self, points: ElementPoints, temperatures: np.ndarray) -> np.ndarray:
+        """The law of each element's subdomain applied to ``temperatures`` (elements, points)."""
+        values = np.zeros(temperatures.shape)
+        for law, rows in zip(self._by_index, points.subdomain_rows()):
+            if law is not None and len(rows):
+                values[rows] = law(temperatures[rows])
+        return values
+
+
+class FieldLaw:
+    """c(x) = s · law(T(x)) for a :class:`PiecewiseLaw`, a P1 field T and a scale s (a number or
+    a Parameter, read when evaluated): :attr:`cf` is the CoefficientFunction, and
+    :meth:`ElementPoints.values` evaluates it at the points from T's vertex values with numpy,
+    without NGSolve's per-element evaluation of the field (BENCHMARKS.md)."""
+
+    def __init__(self, law: PiecewiseLaw, field: ng.GridFunction, scale: ng.Parameter | float = 1.0):
+        if field.space.globalorder != 1:
+            raise ValueError("FieldLaw needs a P1 field")
+        self.law, self.field, self.scale = law, field, scale
+        self.cf = law(field) if isinstance(scale, (int, float)) and scale == 1.0 else scale * law(field)
+
+    def at(self, points: ElementPoints) -> np.ndarray:
+        scale = self.scale.Get() if isinstance(self.scale, ng.Parameter) else self.scale
+        return scale * self.law.at(points, points.interpolate(self.field.vec.FV().NumPy()))
+
+
+def as_coefficient(coefficient: Coefficient | float) -> ng.CoefficientFunction | float:
+    """The CoefficientFunction of a coefficient given either way (a number stays one)."""
+    return coefficient if isinstance(coefficient, (ng.CoefficientFunction, int, float)) else coefficient.cf
 
 
 def supports_pointwise(space: ng.FESpace) -> bool:
@@ -62,11 +122,14 @@ class ElementPoints:
     def __init__(self, mesh: ng.Mesh, order: int, mask: np.ndarray | None = None):
         rule = ng.IntegrationRule(ng.TET, order)
         count = len(rule.weights)
+        self.order = order
         chosen = np.ones(mesh.ne, dtype=bool) if mask is None else mask
         self.ndof = mesh.nv
         #: the chosen elements' numbers, and their subdomains (element_materials)
         self.elements = np.flatnonzero(chosen)
         self.materials = element_materials(mesh)[self.elements]
+        self._subdomain_count = len(mesh.GetMaterials())
+        self._subdomain_rows: list[np.ndarray] | None = None
         self.points = mesh.MapToAllElements(rule, ng.VOL).reshape(mesh.ne, count)[chosen].ravel()
         #: the P1 dofs (the vertices) of each chosen element, in its local order
         self.dofs = mesh.ngmesh.Elements3D().NumPy()["nodes"][chosen, :4].astype(np.int64) - 1
@@ -77,6 +140,8 @@ class ElementPoints:
         self.reference_points = reference
         #: λ_a(ξ_q), shape (points, 4)
         self.shape_values = np.column_stack([reference, 1 - reference.sum(axis=1)])
+        #: ∇φ_a of the straight elements (at their first point), the curved ones, and theirs at every point
+        self._field_gradients: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _jacobians(self) -> np.ndarray:
         return np.asarray(ng.specialcf.JacobianMatrix(3)(self.points)).reshape(len(self.dofs), -1, 3, 3)
@@ -85,9 +150,43 @@ class ElementPoints:
         """∇φ_a at every point, shape (elements, points, 4, 3)."""
         return np.einsum("eqji,aj->eqai", np.linalg.inv(self._jacobians()), REFERENCE_GRADIENTS)
 
-    def values(self, coefficient: ng.CoefficientFunction) -> np.ndarray:
+    def values(self, coefficient: Coefficient | float) -> np.ndarray:
         """The scalar ``coefficient`` at every point, shape (elements, points)."""
+        if isinstance(coefficient, (int, float)):
+            coefficient = ng.CF(coefficient)
+        if not isinstance(coefficient, ng.CoefficientFunction):
+            return coefficient.at(self)
         return np.asarray(coefficient(self.points)).reshape(self.scale.shape)
+
+    def subdomain_rows(self) -> list[np.ndarray]:
+        """The rows (chosen elements) of each subdomain, in ``mesh.GetMaterials()``'s order."""
+        if self._subdomain_rows is None:
+            order = np.argsort(self.materials, kind="stable")
+            bounds = np.searchsorted(self.materials[order], np.arange(self._subdomain_count + 1))
+            self._subdomain_rows = [order[start:end] for start, end in zip(bounds[:-1], bounds[1:])]
+        return self._subdomain_rows
+
+    def interpolate(self, vertex_values: np.ndarray) -> np.ndarray:
+        """A P1 field with these vertex values (H1's first dofs) at every point, (elements, points)."""
+        return vertex_values[self.dofs] @ self.shape_values.T
+
+    def gradient_squares(self, vertex_values: np.ndarray) -> np.ndarray:
+        """|∇u|² of a P1 field u with these vertex values at every point, (elements, points): on a
+        straight element ∇u is one vector, on a curved one it is taken at each point."""
+        if self._field_gradients is None:
+            jacobians = self._jacobians()
+            varying = np.abs(jacobians - jacobians[:, :1]).max(axis=(1, 2, 3)) > 1e-13 * np.abs(jacobians).max(axis=(1, 2, 3))
+            curved = np.flatnonzero(varying)
+            self._field_gradients = (  # the curved ones as (a, elements, points, 3), for the sum over a below
+                np.einsum("eji,aj->eai", np.linalg.inv(jacobians[:, 0]), REFERENCE_GRADIENTS), curved,
+                np.ascontiguousarray(np.einsum("eqji,aj->aeqi", np.linalg.inv(jacobians[curved]), REFERENCE_GRADIENTS)))
+        straight, curved, curved_gradients = self._field_gradients
+        local = vertex_values[self.dofs]
+        squares = np.repeat((np.einsum("ea,eai->ei", local, straight) ** 2).sum(axis=1)[:, None], self.scale.shape[1], axis=1)
+        curved_local = local[curved]
+        gradients = sum(curved_local[:, a, None, None] * curved_gradients[a] for a in range(4))
+        squares[curved] = (gradients**2).sum(axis=2)
+        return squares
 
     def same_rule(self, other: ElementPoints) -> bool:
         """Whether ``other`` maps the same reference points (its values at an element are this one's there)."""
@@ -105,7 +204,7 @@ class ElementPoints:
 
     def load(self, values: np.ndarray) -> np.ndarray:
         """f_i = Σ g w|det J| λ_i for g = ``values`` (elements, points)."""
-        local = np.einsum("eq,qa->ea", self.scale * values, self.shape_values)
+        local = (self.scale * values) @ self.shape_values
         return np.bincount(self.dofs.ravel(), weights=local.ravel(), minlength=self.ndof)
 
     def streamline_weights(self, velocity: ng.CoefficientFunction) -> np.ndarray:
@@ -125,7 +224,8 @@ class PointwiseMatrix:
     doc), each term a (kind, coefficient, points) triple; the coefficients are read at each
     :meth:`values`."""
 
-    def __init__(self, matrix: ng.SparseMatrixd, terms: list[tuple[Literal["stiffness", "mass"], ng.CoefficientFunction, ElementPoints]]):
+    def __init__(self, matrix: ng.SparseMatrixd,
+                 terms: list[tuple[Literal["stiffness", "mass"], ng.CoefficientFunction | FieldLaw, ElementPoints]]):
         self.size = len(matrix.AsVector())
         #: each term's coefficient at its points, as of the last values() (empty before)
         self.coefficient_values: list[np.ndarray] = []
@@ -138,7 +238,8 @@ class PointwiseMatrix:
                 weights = np.einsum("eq,qa,qb->eqab", points.scale, points.shape_values, points.shape_values)
             else:
                 raise ValueError(f"unknown term kind {kind!r}")
-            self._terms.append((coefficient.Compile(), points, weights.reshape(*points.scale.shape, 16), points.positions(matrix).ravel()))
+            compiled = coefficient if isinstance(coefficient, FieldLaw) else coefficient.Compile()
+            self._terms.append((compiled, points, weights.reshape(*points.scale.shape, 16), points.positions(matrix).ravel()))
 
     def values(self) -> np.ndarray:
         """Σ over the terms of Σ_q c(x_eq) (the term's weights)_eq, added into the stored entries;
@@ -147,7 +248,7 @@ class PointwiseMatrix:
         self.coefficient_values = []
         for coefficient, points, weights, positions in self._terms:
             self.coefficient_values.append(points.values(coefficient))
-            local = np.einsum("eq,eqk->ek", self.coefficient_values[-1], weights)
+            local = _element_matrices(self.coefficient_values[-1], weights)
             total += np.bincount(positions, weights=local.ravel(), minlength=self.size)
         return total
 
@@ -156,9 +257,15 @@ class PointwiseMatrix:
         points, between the P1 fields ``left`` and ``right`` (vertex values), on each of its
         elements: Σ_q c_eq w|det J| ∇left·∇right (stiffness) or left·right (mass)."""
         _, points, weights, _ = self._terms[term]
-        local = np.einsum("eq,eqk->ek", values, weights)
+        local = _element_matrices(values, weights)
         pairs = left[points.dofs][:, :, None] * right[points.dofs][:, None, :]
         return np.einsum("ek,ek->e", local, pairs.reshape(len(points.dofs), 16))
+
+
+def _element_matrices(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Σ_q c_eq W_eqk: (elements, points) and (elements, points, 16) to (elements, 16) (a batched
+    product: twice as fast as the einsum at 4 points per element)."""
+    return (values[:, None, :] @ weights)[:, 0, :]
 
 
 class CoefficientStiffness:
@@ -168,13 +275,13 @@ class CoefficientStiffness:
     coefficients do not change, as (integrand, measure) pairs (the Robin condition), assembled
     once."""
 
-    def __init__(self, space: ng.FESpace, coefficient: ng.CoefficientFunction, bonus_order: int,
+    def __init__(self, space: ng.FESpace, coefficient: ng.CoefficientFunction | FieldLaw, bonus_order: int,
                  rest: list[tuple[ng.CoefficientFunction, ng.DifferentialSymbol]], symmetric: bool):
         if not supports_pointwise(space):
             raise ValueError("CoefficientStiffness needs a P1 space on a tetrahedral 3D mesh")
         u, v = space.TnT()
         whole = ng.BilinearForm(space, symmetric=symmetric)
-        whole += (coefficient * ng.grad(u) * ng.grad(v)).Compile() * ng.dx(bonus_intorder=bonus_order)
+        whole += (as_coefficient(coefficient) * ng.grad(u) * ng.grad(v)).Compile() * ng.dx(bonus_intorder=bonus_order)
         fixed = ng.BilinearForm(space, symmetric=symmetric)
         for term, measure in rest:
             whole += term * measure
