@@ -221,6 +221,7 @@ class HeatSolver:
         self._streamline_weights: np.ndarray | None = None  # the velocity's w·∇φ there (None: to be computed)
         self._tau_values: np.ndarray | None = None  # τ at the "advected" points (None: to be evaluated)
         self._inflow_load: np.ndarray | None = None  # ∫_in β T_in v ds (pointwise right-hand sides; None: to be assembled)
+        self._constant_boundary: tuple[float, ng.GridFunction] | None = None  # see _boundary_field
         #: the last step's source q (0: none), and its values at the "everywhere" points when
         #: evaluated there (see source_power_by_material)
         self._source: Coefficient | float = 0.0
@@ -581,6 +582,16 @@ class HeatSolver:
         residual.data = self.form.mat * temperature.vec - self._rhs
         return residual.FV().NumPy().copy()
 
+    def _boundary_field(self, values: ng.CoefficientFunction | float) -> ng.GridFunction:
+        """A field with ``values`` set on the boundaries (a number's field is kept for the next call)."""
+        if isinstance(values, (int, float)) and self._constant_boundary is not None and self._constant_boundary[0] == values:
+            return self._constant_boundary[1]
+        field = ng.GridFunction(self.space)
+        field.Set(ng.CF(values) if isinstance(values, (int, float)) else values, ng.BND)
+        if isinstance(values, (int, float)):
+            self._constant_boundary = (values, field)
+        return field
+
     def new_field(self, value: float) -> ng.GridFunction:
         field = ng.GridFunction(self.space, "temperature")
         field.Set(value)
@@ -591,11 +602,11 @@ class HeatSolver:
         previous: ng.GridFunction,
         dt: float,
         source: Coefficient | float,
-        boundary_values: ng.CoefficientFunction,
+        boundary_values: ng.CoefficientFunction | float,
     ) -> ng.GridFunction:
         """Tⁿ⁺¹ from Tⁿ = ``previous`` with the heat source ``source`` [W/m³] (a PointCoefficient is
         evaluated with numpy at the right-hand side's points); ``boundary_values`` gives T_D on the
-        Dirichlet boundaries."""
+        Dirichlet boundaries [°C] (a number: set on the boundaries once, for every step with it)."""
         self.lagged.vec.data = previous.vec
         self._inverse_dt.Set(1 / dt)
         if self._gradient_length is not None:
@@ -612,7 +623,7 @@ class HeatSolver:
         self._phase_dt = dt
 
         following = ng.GridFunction(self.space, "temperature")
-        following.Set(boundary_values, ng.BND)
+        following.vec.data = self._boundary_field(boundary_values).vec
         rhs = self._rhs.CreateVector()
         rhs.data = self._rhs - self.form.mat * following.vec
         # Tⁿ as the Krylov solver's first guess: it need only correct the step's change

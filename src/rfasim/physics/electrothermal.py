@@ -259,7 +259,7 @@ class ElectroThermal:
             advected_region="|".join(names.FLUID), inflow=inflow,
             constant_regions=tuple(name for name, law in laws.items() if law.constant_thermal_properties),
         )
-        self.boundary_temperature = ng.CF(thermal.body_temperature_c)
+        self.boundary_temperature = thermal.body_temperature_c  # [°C]
         self.ledger = EnergyLedger(self.heat, names.BODY_TEMPERATURE_BOUNDARIES, thermal.body_temperature_c,
                                    power_regions(scenario.domain.backing))
         self.tissue = TissueTopology.from_mesh(mesh, reference_points)

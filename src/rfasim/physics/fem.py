@@ -153,11 +153,13 @@ class ReusedFactorization:
         without a guess (``guess_norm = "preconditioned"``): a guess's residual is localised
         where b is smooth, and P weighs the two differently; in the Euclidean norm
         (``"euclidean"``, what the flow's tolerances were chosen with) the same tolerance left
-        the heat steps less accurate than without a guess."""
+        the heat steps less accurate than without a guess. In the preconditioned norm the
+        target, ``tolerance`` |b|, is the Krylov solver's absolute tolerance (it measures
+        |b − A x₀| itself, as its first residual)."""
         affordable = not self.rent_or_buy or self._krylov_s < self._factor_s
         if self._factor is not None and self.max_iterations > 0 and affordable:
             start = self.clock()
-            target, residual = self.tolerance, rhs
+            tolerances, residual = {"tol": self.tolerance}, rhs  # relative to the first residual, |b|
             if initial is not None:
                 if self._fixed is None:
                     self._fixed = ~free_mask(self.freedofs)
@@ -168,19 +170,28 @@ class ReusedFactorization:
                 residual = rhs.CreateVector()
                 residual.data = rhs - matrix * initial
                 residual.FV().NumPy()[self._fixed] = 0.0  # the residual of the free equations only
-                norm = self._krylov_norm if self.guess_norm == "preconditioned" else ng.Norm
-                target = self.tolerance * norm(rhs) / max(norm(residual), 1e-300)
-            if target >= 1.0:
-                self._krylov_s += self.clock() - start
-                return initial
+                if self.guess_norm == "preconditioned":  # the Krylov solver's own norm: an absolute tolerance
+                    tolerances = {"tol": None, "atol": max(self.tolerance * self._krylov_norm(rhs), 1e-300)}
+                else:  # relative to its first residual, scaled by the Euclidean norms' ratio
+                    target = self.tolerance * ng.Norm(rhs) / max(ng.Norm(residual), 1e-300)
+                    if target >= 1.0:
+                        self._krylov_s += self.clock() - start
+                        return initial
+                    tolerances = {"tol": target}
             krylov = (CGSolver if self.symmetric else GMResSolver)(
-                mat=matrix, pre=self._factor, tol=target, maxiter=self.max_iterations
+                mat=matrix, pre=self._factor, maxiter=self.max_iterations, **tolerances
             )
             solution = krylov.Solve(residual)
             self._krylov_s += self.clock() - start
             self.iterations += krylov.iterations
             residuals = krylov.residuals
-            if residuals and residuals[-1] <= target * max(residuals[0], 1e-300):
+            if not residuals:
+                converged = False
+            elif tolerances["tol"] is None:
+                converged = residuals[-1] <= tolerances["atol"]
+            else:
+                converged = residuals[-1] <= tolerances["tol"] * max(residuals[0], 1e-300)
+            if converged:
                 if initial is not None:
                     solution.data += initial
                 return solution
