@@ -19,6 +19,14 @@ and a sum per element. The symbolic assembly recomputes every curved element's J
 every point each time, and a fifth of the medium mesh is curved (the geometry's curved faces
 and the wall layers): those elements cost most of it (BENCHMARKS.md). The results equal the
 symbolic forms' to round-off (tests/test_pointwise.py, tests/test_bioheat.py).
+
+NGSolve evaluates a coefficient that reads a GridFunction at a fixed cost per element (~0.3 µs),
+whatever the number of points. Where the coefficient is a material law of a P1 field
+(:class:`PiecewiseLaw`, :class:`FieldLaw`), or the Joule heating of such a law and a P1
+potential (rfasim.physics.electrical.JouleHeating), it is evaluated instead with numpy: the field
+at the points from its vertex values, T(x_eq) = Σ_a T_a λ_a(ξ_q), the law on those values (the
+laws take arrays, rfasim.materials._math), ∇Φ per element on straight elements and per point
+on curved ones (a :class:`PointCoefficient`).
 """
 
 from __future__ import annotations
