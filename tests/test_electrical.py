@@ -218,7 +218,7 @@ def test_the_impedance_parts_add_up_to_the_discrete_change_on_a_curved_mesh(poin
         temperature.Set(37 + gradient * distance)
         solved.append((gradient, solver.solve_at_power(sigma, 30.0)))
     assert (solver._reassembly is not None) == pointwise
-    # the last state (σ's values from its assembly), then the first again (σ evaluated anew)
+    # the last state, then the first again with its field restored
     for gradient, state in reversed(solved):
         temperature.Set(37 + gradient * distance)
         parts = solver.impedance_change_by_material(reference, sigma, state)

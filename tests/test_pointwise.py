@@ -110,14 +110,13 @@ def test_element_forms_and_integrals_sum_to_the_symbolic_forms_per_subdomain():
     whole += forms["mass"]
     whole.Assemble()
     matrix = PointwiseMatrix(whole.mat, [("stiffness", coefficient, stiffness_points), ("mass", coefficient, mass_points)])
-    matrix.values()
     for term, (kind, points) in enumerate((("stiffness", stiffness_points), ("mass", mass_points))):
         form = ng.BilinearForm(space)
         form += forms[kind]
         product = left.vec.CreateVector()
         product.data = form.Assemble().mat * right.vec
         expected = ng.InnerProduct(left.vec, product)
-        per_element = matrix.element_forms(term, matrix.coefficient_values[term], left.vec.FV().NumPy(), right.vec.FV().NumPy())
+        per_element = matrix.element_forms(term, points.values(coefficient), left.vec.FV().NumPy(), right.vec.FV().NumPy())
         assert per_element.sum() == pytest.approx(expected, rel=1e-12)
     inside = mesh.Materials(mesh.GetMaterials()[0])
     assert mass_points.element_integrals(mass_points.values(coefficient))[mass_points.materials == 0].sum() == pytest.approx(

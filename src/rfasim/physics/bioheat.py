@@ -584,11 +584,12 @@ class HeatSolver:
 
     def _boundary_field(self, values: ng.CoefficientFunction | float) -> ng.GridFunction:
         """A field with ``values`` set on the boundaries (a number's field is kept for the next call)."""
-        if isinstance(values, (int, float)) and self._constant_boundary is not None and self._constant_boundary[0] == values:
+        constant = isinstance(values, (int, float))
+        if constant and self._constant_boundary is not None and self._constant_boundary[0] == values:
             return self._constant_boundary[1]
         field = ng.GridFunction(self.space)
-        field.Set(ng.CF(values) if isinstance(values, (int, float)) else values, ng.BND)
-        if isinstance(values, (int, float)):
+        field.Set(ng.CF(values) if constant else values, ng.BND)
+        if constant:
             self._constant_boundary = (values, field)
         return field
 

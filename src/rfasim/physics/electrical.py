@@ -107,10 +107,6 @@ class PotentialSolver:
         self.linear = ReusedFactorization(self.space.FreeDofs(), symmetric=True, tolerance=STEP_KRYLOV_TOLERANCE)
         self._last_unit: ng.BaseVector | None = None  # the last V = 1 solution (solve_at_power)
         self._unit_boundary: ng.GridFunction | None = None  # its boundary values
-        #: the σ and the potential of the last solve_at_power, whose σ values at the stiffness's
-        #: points are its reassembly's (impedance_change_by_material)
-        self._last_solved: tuple[Conductivity, ng.GridFunction] | None = None
-        self._reference_values: tuple[ImpedanceReference, np.ndarray] | None = None  # σ⁰ there
         self._form: ng.BilinearForm | None = None  # the form of the last σ (see _matrix)
         self._form_sigma: Conductivity | None = None
         self._reassembly: CoefficientStiffness | None = None  # its pointwise reassembly, from the second on
@@ -205,7 +201,6 @@ class PotentialSolver:
         scale = float(np.sqrt(power / energy))
         current = float(np.sum(flux.FV().NumPy()[self._driven_dofs])) * scale
         unit.vec.data *= scale
-        self._last_solved = (sigma, unit)
         order = self._quadrature_order
         return PotentialState(
             potential=unit,
@@ -224,9 +219,7 @@ class PotentialSolver:
         """Each subdomain's part [Ω] of the change of R_sys from ``reference`` to the solution
         ``state`` at ``sigma``: −∫_m (σ − σ⁰)∇Φ⁰·∇Φ dx / (I⁰ I) (module doc), at the quadrature of
         the form's ∫σ∇u·∇v: from the values of σ − σ⁰ at its points once they are mapped
-        (:class:`~rfasim.physics.pointwise.CoefficientStiffness`; σ⁰'s evaluated once per
-        reference, and for the last state solved σ's are those its matrix was assembled with),
-        else integrated."""
+        (:class:`~rfasim.physics.pointwise.CoefficientStiffness`), else integrated."""
         before = reference.state
         materials = self.mesh.GetMaterials()
         if self._reassembly is None:
@@ -234,12 +227,9 @@ class PotentialSolver:
             parts = ng.Integrate(integrand, self.mesh, order=self._form_quadrature_order, region_wise=True)
         else:
             points = self._reassembly.points
-            if self._reference_values is None or self._reference_values[0] is not reference:
-                self._reference_values = (reference, points.values(reference.conductivity))
-            last = self._last_solved is not None and self._last_solved[0] is sigma and self._last_solved[1] is state.potential
-            values = self._reassembly.coefficient_values if last else points.values(sigma)
+            change = points.values(sigma) - points.values(reference.conductivity)
             vertices = self.mesh.nv
-            per_element = self._reassembly.element_forms(values - self._reference_values[1], before.potential.vec.FV().NumPy()[:vertices],
+            per_element = self._reassembly.element_forms(change, before.potential.vec.FV().NumPy()[:vertices],
                                                          state.potential.vec.FV().NumPy()[:vertices])
             parts = np.bincount(points.materials, weights=per_element, minlength=len(materials))
         scale = -1.0 / (before.current * state.current)

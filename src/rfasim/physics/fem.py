@@ -159,7 +159,8 @@ class ReusedFactorization:
         affordable = not self.rent_or_buy or self._krylov_s < self._factor_s
         if self._factor is not None and self.max_iterations > 0 and affordable:
             start = self.clock()
-            tolerances, residual = {"tol": self.tolerance}, rhs  # relative to the first residual, |b|
+            # relative to the Krylov solver's first residual (|b| without a guess), or absolute
+            relative, absolute, residual = self.tolerance, None, rhs
             if initial is not None:
                 if self._fixed is None:
                     self._fixed = ~free_mask(self.freedofs)
@@ -170,28 +171,21 @@ class ReusedFactorization:
                 residual = rhs.CreateVector()
                 residual.data = rhs - matrix * initial
                 residual.FV().NumPy()[self._fixed] = 0.0  # the residual of the free equations only
-                if self.guess_norm == "preconditioned":  # the Krylov solver's own norm: an absolute tolerance
-                    tolerances = {"tol": None, "atol": max(self.tolerance * self._krylov_norm(rhs), 1e-300)}
+                if self.guess_norm == "preconditioned":  # tolerance·|b| in the Krylov solver's own norm
+                    relative, absolute = None, max(self.tolerance * self._krylov_norm(rhs), 1e-300)
                 else:  # relative to its first residual, scaled by the Euclidean norms' ratio
-                    target = self.tolerance * ng.Norm(rhs) / max(ng.Norm(residual), 1e-300)
-                    if target >= 1.0:
+                    relative = self.tolerance * ng.Norm(rhs) / max(ng.Norm(residual), 1e-300)
+                    if relative >= 1.0:
                         self._krylov_s += self.clock() - start
                         return initial
-                    tolerances = {"tol": target}
             krylov = (CGSolver if self.symmetric else GMResSolver)(
-                mat=matrix, pre=self._factor, maxiter=self.max_iterations, **tolerances
+                mat=matrix, pre=self._factor, maxiter=self.max_iterations, tol=relative, atol=absolute
             )
             solution = krylov.Solve(residual)
             self._krylov_s += self.clock() - start
             self.iterations += krylov.iterations
             residuals = krylov.residuals
-            if not residuals:
-                converged = False
-            elif tolerances["tol"] is None:
-                converged = residuals[-1] <= tolerances["atol"]
-            else:
-                converged = residuals[-1] <= tolerances["tol"] * max(residuals[0], 1e-300)
-            if converged:
+            if residuals and residuals[-1] <= (absolute if relative is None else relative * max(residuals[0], 1e-300)):
                 if initial is not None:
                     solution.data += initial
                 return solution

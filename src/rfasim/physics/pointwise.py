@@ -233,10 +233,8 @@ class PointwiseMatrix:
     :meth:`values`."""
 
     def __init__(self, matrix: ng.SparseMatrixd,
-                 terms: list[tuple[Literal["stiffness", "mass"], ng.CoefficientFunction | FieldLaw, ElementPoints]]):
+                 terms: list[tuple[Literal["stiffness", "mass"], Coefficient, ElementPoints]]):
         self.size = len(matrix.AsVector())
-        #: each term's coefficient at its points, as of the last values() (empty before)
-        self.coefficient_values: list[np.ndarray] = []
         self._terms = []
         for kind, coefficient, points in terms:
             if kind == "stiffness":
@@ -246,17 +244,14 @@ class PointwiseMatrix:
                 weights = np.einsum("eq,qa,qb->eqab", points.scale, points.shape_values, points.shape_values)
             else:
                 raise ValueError(f"unknown term kind {kind!r}")
-            compiled = coefficient if isinstance(coefficient, FieldLaw) else coefficient.Compile()
+            compiled = coefficient.Compile() if isinstance(coefficient, ng.CoefficientFunction) else coefficient
             self._terms.append((compiled, points, weights.reshape(*points.scale.shape, 16), points.positions(matrix).ravel()))
 
     def values(self) -> np.ndarray:
-        """Σ over the terms of Σ_q c(x_eq) (the term's weights)_eq, added into the stored entries;
-        each term's c(x_eq) is kept in :attr:`coefficient_values`."""
+        """Σ over the terms of Σ_q c(x_eq) (the term's weights)_eq, added into the stored entries."""
         total = np.zeros(self.size)
-        self.coefficient_values = []
         for coefficient, points, weights, positions in self._terms:
-            self.coefficient_values.append(points.values(coefficient))
-            local = _element_matrices(self.coefficient_values[-1], weights)
+            local = _element_matrices(points.values(coefficient), weights)
             total += np.bincount(positions, weights=local.ravel(), minlength=self.size)
         return total
 
@@ -283,7 +278,7 @@ class CoefficientStiffness:
     coefficients do not change, as (integrand, measure) pairs (the Robin condition), assembled
     once."""
 
-    def __init__(self, space: ng.FESpace, coefficient: ng.CoefficientFunction | FieldLaw, bonus_order: int,
+    def __init__(self, space: ng.FESpace, coefficient: Coefficient, bonus_order: int,
                  rest: list[tuple[ng.CoefficientFunction, ng.DifferentialSymbol]], symmetric: bool):
         if not supports_pointwise(space):
             raise ValueError("CoefficientStiffness needs a P1 space on a tetrahedral 3D mesh")
@@ -304,11 +299,6 @@ class CoefficientStiffness:
         #: the points of the stiffness term
         self.points = ElementPoints(space.mesh, bonus_order)
         self._volume = PointwiseMatrix(self.matrix, [("stiffness", coefficient, self.points)])
-
-    @property
-    def coefficient_values(self) -> np.ndarray:
-        """The coefficient at :attr:`points` as of the last :meth:`assemble`, (elements, points)."""
-        return self._volume.coefficient_values[0]
 
     def element_forms(self, values: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """Σ_q c_eq w|det J| ∇left·∇right on each element for c = ``values`` at :attr:`points`
