@@ -64,3 +64,36 @@ def test_rent_or_buy_refreshes_once_the_krylov_time_reaches_the_factorisation_ti
         solver.solve(matrix, rhs)
         counts.append(solver.factorizations)
     assert counts == [1] * 12 + [2]
+
+
+def test_fixed_pattern_blocks_equal_scipy_slices_and_replan_for_another_pattern(poisson):
+    """FixedPatternBlocks: each block equals SciPy's slice of the matrix, for a second matrix of
+    the same pattern (new values, the planned gather) and for a matrix of another pattern."""
+    from scipy.sparse import csr_matrix
+
+    from rfasim.physics.fem import FixedPatternBlocks, free_mask
+
+    space, matrix, _ = poisson
+    free = np.flatnonzero(free_mask(space.FreeDofs()))
+    odd, even = free[1::2], free[::2]
+    blocks = FixedPatternBlocks({"free": (free, free), "odd-even": (odd, even)})
+
+    def scipy_of(m):
+        values, columns, pointers = m.CSR()
+        return csr_matrix((np.asarray(values), np.asarray(columns), np.asarray(pointers)), shape=(m.height, m.width))
+
+    u, v = space.TnT()
+    wider = ng.BilinearForm(space)  # the same pattern, other values
+    wider += (ng.grad(u) * ng.grad(v) + 3 * u * v) * ng.dx
+    wider.Assemble()
+    other = ng.BilinearForm(ng.H1(space.mesh, order=2, dirichlet=".*"))  # another pattern
+    p, q = other.space.TnT()
+    other += ng.grad(p) * ng.grad(q) * ng.dx
+    other.Assemble()
+    for m in (matrix, wider.mat, other.mat):  # the order-2 matrix: the vertex dofs' rows, another pattern
+        full = scipy_of(m)
+        got = blocks(m)
+        for name, (rows, columns) in (("free", (free, free)), ("odd-even", (odd, even))):
+            expected = full[rows][:, columns]
+            assert got[name].shape == expected.shape and got[name].nnz == expected.nnz
+            assert abs(got[name] - expected).max() == 0

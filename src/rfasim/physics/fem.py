@@ -44,6 +44,42 @@ def free_block(matrix: ng.SparseMatrixd, free: np.ndarray):
     return full[free][:, free].tocsr()
 
 
+class FixedPatternBlocks:
+    """Blocks A[rows, columns] of a sequence of sparse matrices with one sparsity pattern (the
+    steps of a time loop), as SciPy CSR matrices. Where each block's entries lie among A's
+    stored values (CSR order) is found once, by slicing a matrix whose values are their own
+    positions; a later matrix is then sliced by one gather of its values. A matrix of another
+    pattern is planned anew. ``blocks``: name → (row indices, column indices)."""
+
+    def __init__(self, blocks: dict[str, tuple[np.ndarray, np.ndarray]]):
+        self.blocks = blocks
+        self._pattern: tuple[np.ndarray, np.ndarray] | None = None  # (columns, pointers) planned for
+        self._plans: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int]]] = {}
+
+    def _plan(self, columns: np.ndarray, pointers: np.ndarray, shape: tuple[int, int]) -> None:
+        from scipy.sparse import csr_matrix
+
+        # positions + 1, so that no stored entry is zero (slicing keeps explicit entries)
+        numbered = csr_matrix((np.arange(1, len(columns) + 1, dtype=float), columns, pointers), shape=shape)
+        self._plans = {}
+        for name, (rows, cols) in self.blocks.items():
+            block = numbered[rows][:, cols].tocsr()
+            block.sort_indices()
+            self._plans[name] = (block.data.astype(np.int64) - 1, block.indices.copy(), block.indptr.copy(), block.shape)
+        self._pattern = (columns.copy(), pointers.copy())
+
+    def __call__(self, matrix: ng.SparseMatrixd) -> dict:
+        """The blocks of ``matrix`` by name."""
+        from scipy.sparse import csr_matrix
+
+        values, columns, pointers = (np.asarray(a) for a in matrix.CSR())
+        if (self._pattern is None or not np.array_equal(self._pattern[1], pointers)
+                or not np.array_equal(self._pattern[0], columns)):
+            self._plan(columns, pointers, (matrix.height, matrix.width))
+        return {name: csr_matrix((values[positions], indices, indptr), shape=shape)
+                for name, (positions, indices, indptr, shape) in self._plans.items()}
+
+
 class SuperLUInverse(ng.BaseMatrix):
     """Sparse LU (SciPy's SuperLU) of ``matrix`` on ``freedofs``, applied as an NGSolve operator
     (zero on the other dofs). Fill-reducing ordering on the pattern of A + Aᵀ with diagonal

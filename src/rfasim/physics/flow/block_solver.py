@@ -12,7 +12,7 @@ Right preconditioner, upper block-triangular (SIMPLE-type; Elman, Silvester & Wa
     z_p = S̃⁻¹ r_p,   z_u = F̃⁻¹ (r_u − Bᵀ z_p),   S = C − B diag(F)⁻¹ Bᵀ,
 
 with F̃⁻¹ one symmetric Gauss–Seidel sweep on F and S̃⁻¹ one smoothed-aggregation AMG V-cycle on
-S (pyamg). At the flow's Δt = 2 ms the velocity block is dominated by its diagonal (mass,
+S (pyamg; its coarsest level solved by sparse LU). At the flow's Δt = 2 ms the velocity block is dominated by its diagonal (mass,
 convection, SUPG, LSIC: ν/h² is ~1 % of 1/Δt), so one sweep suffices. Both parts are rebuilt from
 every step's matrix: an old one preconditions a later step about twice as badly, and the set-up
 costs about as much as two iterations. Flexible GMRes (pyamg.krylov.fgmres) because an AMG
@@ -33,7 +33,15 @@ from pyamg.krylov import fgmres
 from pyamg.relaxation.relaxation import gauss_seidel
 from scipy.sparse.linalg import LinearOperator
 
-from rfasim.physics.fem import free_block, free_mask
+from rfasim.physics.fem import FixedPatternBlocks, free_mask
+
+
+#: the Jacobi smoothing of the Schur AMG's tentative prolongator, damped row by row by the
+#: Gershgorin bound of D⁻¹S (``"local"``) instead of by ω/ρ(D⁻¹S) from a randomly started
+#: Arnoldi estimate (pyamg's default): on the default case's systems the set-up took a third of
+#: the time, with the same FGMRes iterations, and it does not depend on a random start vector
+#: (BENCHMARKS.md, 2026-12-24)
+PROLONGATION_SMOOTHER = ("jacobi", {"omega": 4.0 / 3.0, "weighting": "local"})
 
 
 class MomentumSolveError(RuntimeError):
@@ -41,20 +49,18 @@ class MomentumSolveError(RuntimeError):
 
 
 class BlockTriangularPreconditioner:
-    """P⁻¹ of the module docstring for the free-dof matrix ``matrix`` (CSR) with the velocity
-    rows ``velocity`` (a boolean mask over its rows)."""
+    """P⁻¹ of the module docstring from the blocks F, Bᵀ, B, C (CSR) of the free-dof matrix;
+    ``velocity``: a boolean mask over its rows, True for the velocity's (F's) rows."""
 
-    def __init__(self, matrix: sp.csr_matrix, velocity: np.ndarray):
+    def __init__(self, F: sp.csr_matrix, Bt: sp.csr_matrix, B: sp.csr_matrix, C: sp.csr_matrix, velocity: np.ndarray):  # noqa: N803
         self.u = np.flatnonzero(velocity)
         self.p = np.flatnonzero(~velocity)
-        rows_u, rows_p = matrix[self.u], matrix[self.p]
-        self.F = rows_u[:, self.u].tocsr()
-        self.Bt = rows_u[:, self.p].tocsr()
-        B, C = rows_p[:, self.u].tocsr(), rows_p[:, self.p].tocsr()
-        schur = (C - B @ sp.diags(1.0 / self.F.diagonal()) @ self.Bt).tocsr()
+        self.F, self.Bt = F, Bt
+        schur = (C - B @ sp.diags(1.0 / F.diagonal()) @ Bt).tocsr()
         smoother = ("gauss_seidel", {"sweep": "symmetric"})
         self.schur = pyamg.smoothed_aggregation_solver(schur, symmetry="nonsymmetric", presmoother=smoother,
-                                                       postsmoother=smoother, max_coarse=500)
+                                                       postsmoother=smoother, max_coarse=500, smooth=PROLONGATION_SMOOTHER,
+                                                       coarse_solver="splu")
 
     def __call__(self, residual: np.ndarray) -> np.ndarray:
         z = np.empty_like(residual)
@@ -82,6 +88,8 @@ class BlockPreconditionedSolver:
         self.fallbacks = 0
         self.free = np.flatnonzero(free_mask(freedofs))
         self.velocity = np.asarray(velocity_dofs, dtype=bool)[self.free]
+        u, p = self.free[self.velocity], self.free[~self.velocity]
+        self.blocks = FixedPatternBlocks({"system": (self.free, self.free), "F": (u, u), "Bt": (u, p), "B": (p, u), "C": (p, p)})
         self.tolerance = tolerance
         self.max_iterations = max_iterations
         self.factorizations = 0
@@ -90,8 +98,9 @@ class BlockPreconditionedSolver:
     def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector, initial: ng.BaseVector | None = None) -> ng.BaseVector:
         """x on the free dofs (zero elsewhere) with |b − A x| ≤ tolerance |b| there; ``initial``:
         a guess (its free dofs; not modified)."""
-        system = free_block(matrix, self.free)
-        preconditioner = BlockTriangularPreconditioner(system, self.velocity)
+        blocks = self.blocks(matrix)
+        system = blocks.pop("system")
+        preconditioner = BlockTriangularPreconditioner(**blocks, velocity=self.velocity)
         self.factorizations += 1
         n = len(self.free)
         guess = np.zeros(n) if initial is None else initial.FV().NumPy()[self.free].copy()

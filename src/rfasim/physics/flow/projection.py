@@ -56,6 +56,7 @@ class DivergenceFreeProjection:
         self._prescribed_faces: frozenset[int] | None = None
         self._face_dofs_of: tuple[frozenset[int] | None, np.ndarray | None] = (None, None)  # (faces, _held_face_dofs)
         self._inverse = None
+        self._to_velocity_space = None  # flux_space → velocity_space (built on first use)
         self.fallback = False  # whether the hybrid solve failed its conservation check
 
     def __call__(self, velocity: ng.CoefficientFunction, normal_flux_dofs: dict[int, float],
@@ -95,8 +96,10 @@ class DivergenceFreeProjection:
         """The RT0 solution, or base + δ in ``velocity_space`` with ``projected`` = δ."""
         if base is None:
             return projected
+        if self._to_velocity_space is None:  # a few seconds at medium: kept for the later phases
+            self._to_velocity_space = ng.ConvertOperator(self.flux_space, self.velocity_space)
         combined = ng.GridFunction(self.velocity_space, "velocity")
-        combined.vec.data = base.vec + ng.ConvertOperator(self.flux_space, self.velocity_space) * projected.vec
+        combined.vec.data = base.vec + self._to_velocity_space * projected.vec
         return combined
 
     def _mixed(self, velocity, normal_flux_dofs, refactor: bool, projected: ng.GridFunction,
@@ -155,7 +158,8 @@ class DivergenceFreeProjection:
             offset = broken.ndof + pressure.ndof
             for d in np.flatnonzero(_do_nothing_facets(mesh, trace, self.wall, normal_flux_dofs, definedon)):
                 free[offset + int(d)] = False
-            self._space, self._form, self._free, self._broken = space, form, free, broken
+            self._space, self._form, self._free = space, form, free
+            self._from_broken = ng.ConvertOperator(broken, self.flux_space)
         space, form = self._space, self._form
         (v, psi, mu) = space.TestFunction()
         n = ng.specialcf.normal(mesh.dim)
@@ -176,7 +180,7 @@ class DivergenceFreeProjection:
         solution.vec.data = self._inverse * r
         solution.vec.data += form.harmonic_extension * solution.vec
         solution.vec.data += form.inner_solve * r
-        projected.vec.data = ng.ConvertOperator(self._broken, self.flux_space) * solution.components[0].vec
+        projected.vec.data = self._from_broken * solution.components[0].vec
         return assembled
 
     def _held_face_dofs(self, prescribed_dofs: frozenset[int]) -> np.ndarray:

@@ -38,6 +38,7 @@ class TetP1Operator:
         inv = np.linalg.inv(jac)  # rows: gradients of λ_1..λ_3
         grads = np.concatenate([-inv.sum(axis=1, keepdims=True), inv], axis=1)  # (ne, 4, 3)
         self.grads = grads
+        self.stiffness = np.abs(det)[:, None, None] / 6 * (grads @ grads.transpose(0, 2, 1))  # ∫ ∇φ_i·∇φ_j
         self.volume = np.abs(det) / 6
         self.h = np.abs(det) ** (1 / 3)  # ngsolve's specialcf.mesh_size on a tetrahedron
         self.h_nu = viscous_length(self.h, 1 / np.linalg.norm(grads, axis=2).max(axis=1), 3, viscous_length_kind)
@@ -62,45 +63,45 @@ class TetP1Operator:
         self.chunks = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
         self.threads = threads
 
-    def _element_matrices(self, wind: np.ndarray, inv_dt: float, elements: slice = slice(None)):
-        """(ne, 16, 16) element matrices [test, trial] of the operator and (ne, 16, 12) of its
-        time part (the right-hand side is that times the previous velocity), for ``elements``."""
+    def _element_system(self, wind: np.ndarray, inv_dt: float, elements: slice = slice(None)):
+        """(ne, 16, 16) element matrices [test, trial] of the operator and (ne, 16) element
+        right-hand sides inv_dt·(∫ u_prev·(v + τ_M (w·∇)v) + τ_M ∫ u_prev·∇q) for ``elements``,
+        with u_prev = w = ``wind`` ((ne, 4 nodes, 3) nodal velocity). Dofs per element:
+        u_x, u_y, u_z, p at the 4 vertices, component-major."""
         g, vol, h, h_nu, nu = self.grads[elements], self.volume[elements], self.h[elements], self.h_nu[elements], self.nu
         ne = len(vol)
-        w = wind  # (ne, 4, 3) nodal wind
+        w = wind
         centre = w.mean(axis=1)
         speed = np.sqrt((centre**2).sum(axis=1))
         tau_m = 1 / np.sqrt((2 * inv_dt) ** 2 + (2 * speed / h) ** 2 + 9 * (4 * nu / h_nu**2) ** 2)
         tau_c = h**2 / (6 * tau_m)
+        quarter = vol / 4  # ∫ φ_i
         mass = vol[:, None, None] * self.mass_hat  # ∫ φ_i φ_j
         wg = w @ g.transpose(0, 2, 1)  # [k, j] = w_k · ∇φ_j
         conv = mass @ wg  # [i, j] = ∫ φ_i (w·∇φ_j)
         supg = wg.transpose(0, 2, 1) @ conv  # ∫ (w·∇φ_i)(w·∇φ_j) = Σ_kl (w_k·∇φ_i) M_kl (w_l·∇φ_j)
-        stiff = vol[:, None, None] * (g @ g.transpose(0, 2, 1))  # ∫ ∇φ_i·∇φ_j
-        mean_conv = vol[:, None] / 4 * wg.sum(axis=1)  # [j] = ∫ w·∇φ_j
+        stiff = self.stiffness[elements]  # ∫ ∇φ_i·∇φ_j
+        mean_conv = quarter[:, None] * wg.sum(axis=1)  # [j] = ∫ w·∇φ_j
         tm = tau_m[:, None, None]
-        conv_t = conv.transpose(0, 2, 1)  # [i, j] = ∫ (w·∇φ_i) φ_j
-        time_vv = inv_dt * (mass + tm * conv_t)
+        time_vv = inv_dt * (mass + tm * conv.transpose(0, 2, 1))  # inv_dt ∫ φ_j (φ_i + τ_M w·∇φ_i)
         block = time_vv + conv + nu * stiff + tm * supg
-        matrix = np.zeros((ne, 16, 16))
-        lsic = (tau_c * vol)[:, None, None] * g
+        gradients = g.transpose(0, 2, 1).reshape(ne, 12)  # [4a + i] = ∂_a φ_i
+        matrix = np.empty((ne, 16, 16))
+        # LSIC, all nine component pairs at once: τ_C ∫ ∂_a φ_j ∂_b φ_i (trial component a, test b)
+        np.multiply((tau_c * vol)[:, None, None] * gradients[:, :, None], gradients[:, None, :], out=matrix[:, :12, :12])
         for a in range(3):
             matrix[:, 4 * a:4 * a + 4, 4 * a:4 * a + 4] += block
-            for b in range(3):  # LSIC: τ_C ∂_a φ_j ∂_b φ_i (trial component a, test component b)
-                matrix[:, 4 * b:4 * b + 4, 4 * a:4 * a + 4] += lsic[:, :, None, b] * g[:, None, :, a]
-            ga = g[:, :, a]
-            # pressure trial, velocity test: −∫ ∂_a φ_i ψ_j + τ ∫ ∂_a ψ_j (w·∇φ_i)
-            matrix[:, 4 * a:4 * a + 4, 12:] = (-ga * (vol[:, None] / 4))[:, :, None] + tm * np.einsum(
-                "ei,ej->eij", mean_conv, ga)
-            # velocity trial, pressure test: ∫ ∂_a φ_j ψ_i + τ ∫ (inv_dt φ_j + w·∇φ_j) ∂_a ψ_i
-            matrix[:, 12:, 4 * a:4 * a + 4] = (ga * (vol[:, None] / 4))[:, None, :] + tm * np.einsum(
-                "ei,ej->eij", ga, inv_dt * vol[:, None] / 4 + mean_conv)
+        # pressure trial, velocity test: −∫ ∂_a φ_i ψ_j + τ ∫ ∂_a ψ_j (w·∇φ_i)
+        matrix[:, :12, 12:] = ((tau_m[:, None] * mean_conv)[:, None, :, None] * g.transpose(0, 2, 1)[:, :, None, :]).reshape(
+            ne, 12, 4) - (gradients * quarter[:, None])[:, :, None]
+        # velocity trial, pressure test: ∫ ∂_a φ_j ψ_i + τ ∫ (inv_dt φ_j + w·∇φ_j) ∂_a ψ_i
+        matrix[:, 12:, :12] = (tm[..., None] * g[:, :, :, None] * (inv_dt * quarter[:, None] + mean_conv)[:, None, None, :]).reshape(
+            ne, 4, 12) + (gradients * quarter[:, None])[:, None, :]
         matrix[:, 12:, 12:] = tm * stiff
-        time_part = np.zeros((ne, 16, 12))
-        for a in range(3):
-            time_part[:, 4 * a:4 * a + 4, 4 * a:4 * a + 4] = time_vv
-            time_part[:, 12:, 4 * a:4 * a + 4] = tm * inv_dt * np.einsum("ei,e->ei", g[:, :, a], vol / 4)[:, :, None]
-        return matrix, time_part
+        rhs = np.empty((ne, 16))
+        rhs[:, :12] = (time_vv @ w).transpose(0, 2, 1).reshape(ne, 12)
+        rhs[:, 12:] = (inv_dt * tau_m * quarter)[:, None] * (g @ w.sum(axis=1)[:, :, None])[:, :, 0]
+        return matrix, rhs
 
     def assemble(self, state: ng.BaseVector, inv_dt: float, rhs: ng.BaseVector) -> ng.BaseMatrix:
         """The operator with the wind = velocity of ``state`` (into :attr:`matrix`) and the
@@ -110,8 +111,7 @@ class TetP1Operator:
         wind = previous.reshape(-1, 3, 4).transpose(0, 2, 1)  # (ne, 4 nodes, 3)
 
         def chunk(elements: slice) -> tuple[np.ndarray, np.ndarray]:
-            matrix, time_part = self._element_matrices(wind[elements], inv_dt, elements)
-            element_rhs = np.einsum("eij,ej->ei", time_part, previous[elements])
+            matrix, element_rhs = self._element_system(wind[elements], inv_dt, elements)
             return (np.bincount(self.positions[elements].ravel(), weights=matrix.ravel(), minlength=self.nze),
                     np.bincount(self.dofs[elements].ravel(), weights=element_rhs.ravel(), minlength=len(values)))
 
