@@ -97,3 +97,56 @@ def test_fixed_pattern_blocks_equal_scipy_slices_and_replan_for_another_pattern(
             expected = full[rows][:, columns]
             assert got[name].shape == expected.shape and got[name].nnz == expected.nnz
             assert abs(got[name] - expected).max() == 0
+
+
+@pytest.fixture(scope="module")
+def advection_diffusion():
+    """A non-symmetric P1 operator on a 3D box (mass + diffusion + a convection), with Dirichlet
+    dofs on one face."""
+    from netgen.occ import X, Box, OCCGeometry
+
+    box = Box((0, 0, 0), (1, 1, 1))
+    box.faces.Min(X).name = "inlet"
+    mesh = ng.Mesh(OCCGeometry(box).GenerateMesh(maxh=0.08))
+    space = ng.H1(mesh, order=1, dirichlet="inlet")
+    u, v = space.TnT()
+    form = ng.BilinearForm((10 * u * v + 0.1 * ng.grad(u) * ng.grad(v) + ng.grad(u)[0] * v) * ng.dx).Assemble()
+    rhs = ng.LinearForm((1 + ng.x * ng.y) * v * ng.dx).Assemble()
+    return space, form.mat, rhs.vec
+
+
+def test_superlu_with_nested_dissection_solves_the_free_system_with_less_fill_than_minimum_degree(advection_diffusion):
+    """SuperLUInverse's x = A⁻¹b on the free dofs (zero elsewhere) against NGSolve's UMFPACK, and
+    its METIS ordering (a permutation) leaves less fill than SuperLU's minimum degree on A + Aᵀ."""
+    from scipy.sparse.linalg import splu
+
+    from rfasim.physics.fem import NestedDissectionCache, SuperLUInverse, free_block, free_mask, nested_dissection
+
+    space, matrix, rhs = advection_diffusion
+    freedofs = space.FreeDofs()
+    cache = NestedDissectionCache()
+    inverse = SuperLUInverse(matrix, freedofs, cache)
+    x = rhs.CreateVector()
+    x.data = inverse * rhs
+    expected = rhs.CreateVector()
+    expected.data = matrix.Inverse(freedofs, inverse="umfpack") * rhs
+    assert np.linalg.norm(x.FV().NumPy() - expected.FV().NumPy()) < 1e-12 * np.linalg.norm(expected.FV().NumPy())
+    assert np.all(x.FV().NumPy()[~free_mask(freedofs)] == 0)
+
+    block = free_block(matrix, np.flatnonzero(free_mask(freedofs)))
+    order = nested_dissection(block)
+    assert np.array_equal(np.sort(order), np.arange(block.shape[0]))
+    assert cache(block) is cache(block)  # computed once per pattern
+    minimum_degree = splu(block.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01, options={"SymmetricMode": True})
+    fill = inverse.lu.L.nnz + inverse.lu.U.nnz
+    assert fill < minimum_degree.L.nnz + minimum_degree.U.nnz
+
+
+@pytest.mark.parametrize("size", [0, 1, 2, 5])
+def test_nested_dissection_orders_tiny_and_edgeless_graphs(size):
+    """No free dofs, one, or a diagonal matrix (no edges): a permutation, no METIS failure."""
+    from scipy.sparse import identity
+
+    from rfasim.physics.fem import nested_dissection
+
+    assert np.array_equal(np.sort(nested_dissection(identity(size, format="csr"))), np.arange(size))

@@ -80,22 +80,66 @@ class FixedPatternBlocks:
                 for name, (positions, indices, indptr, shape) in self._plans.items()}
 
 
+def _pattern_graph(block):
+    """The graph of the pattern of A + Aᵀ (no diagonal) of a square SciPy matrix, as CSR."""
+    from scipy.sparse import csr_matrix
+
+    pattern = csr_matrix((np.ones(block.nnz), block.indices, block.indptr), shape=block.shape)
+    graph = (pattern + pattern.T).tocsr()
+    graph.setdiag(0)
+    graph.eliminate_zeros()
+    return graph
+
+
+def nested_dissection(block) -> np.ndarray:
+    """A fill-reducing ordering of the square SciPy CSR matrix ``block``: METIS's multilevel
+    nested dissection (pymetis) of the graph of A + Aᵀ; the permuted matrix is A[p][:, p]."""
+    import pymetis
+
+    if block.shape[0] < 2:  # METIS divides by the number of vertices
+        return np.arange(block.shape[0], dtype=np.int64)
+    graph = _pattern_graph(block)
+    order, _ = pymetis.nested_dissection(pymetis.CSRAdjacency(adj_starts=graph.indptr, adjacent=graph.indices))
+    return np.asarray(order, dtype=np.int64)
+
+
+class NestedDissectionCache:
+    """:func:`nested_dissection`, computed once per sparsity pattern (a sequence of matrices with
+    one pattern, refactorised now and then)."""
+
+    def __init__(self) -> None:
+        self._pattern: tuple[np.ndarray, np.ndarray] | None = None
+        self._order: np.ndarray | None = None
+
+    def __call__(self, block) -> np.ndarray:
+        if (self._pattern is None or not np.array_equal(self._pattern[0], block.indptr)
+                or not np.array_equal(self._pattern[1], block.indices)):
+            self._order = nested_dissection(block)
+            self._pattern = (block.indptr.copy(), block.indices.copy())
+        return self._order
+
+
 class SuperLUInverse(ng.BaseMatrix):
     """Sparse LU (SciPy's SuperLU) of ``matrix`` on ``freedofs``, applied as an NGSolve operator
-    (zero on the other dofs). Fill-reducing ordering on the pattern of A + Aᵀ with diagonal
-    pivots preferred (threshold 0.01): the operator has a symmetric pattern and a positive
-    diagonal (the flow's momentum operator: mass, viscosity, SUPG, PSPG in the pressure block;
-    the advected heat operator: mass, conduction, SUPG). On the flow's matrices it factorises
-    about as fast as UMFPACK and solves 3–4× faster (docs/flow.md); on the coarse advected heat
-    matrix it factorises 10× and solves 13× faster (BENCHMARKS.md)."""
+    (zero on the other dofs). The free dofs are ordered by ``ordering`` (a function of the
+    free block giving its permutation; default: :func:`nested_dissection`), which SuperLU keeps,
+    with diagonal pivots preferred (threshold 0.01): the operator has a symmetric pattern and a
+    positive diagonal (the flow's momentum operator: mass, viscosity, SUPG, PSPG in the pressure
+    block; the advected heat operator: mass, conduction, SUPG). METIS's nested dissection left
+    42 % less fill than SuperLU's own minimum degree on A + Aᵀ on the medium advected heat
+    matrix (factorisation 2.0–2.5 → 0.7–0.9 s, solve −30 %) and 39 % less on the medium
+    momentum matrix (59 → 11 s; BENCHMARKS.md, 2026-12-24). Against UMFPACK: docs/flow.md."""
 
-    def __init__(self, matrix: ng.BaseMatrix, freedofs):
+    def __init__(self, matrix: ng.BaseMatrix, freedofs, ordering: Callable | None = None):
         super().__init__()
         from scipy.sparse.linalg import splu
 
-        self.free = np.flatnonzero(free_mask(freedofs))
+        free = np.flatnonzero(free_mask(freedofs))
+        block = free_block(matrix, free)
+        order = (ordering or nested_dissection)(block)
+        self.free = free[order]  # the free dofs in the factor's order
         self.n = matrix.height
-        self.lu = splu(free_block(matrix, self.free).tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
+        self.lu = splu(block[order][:, order].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.01,
                        options={"SymmetricMode": True})
 
     def Height(self) -> int:  # noqa: N802 (ngsolve.BaseMatrix interface)
@@ -137,7 +181,8 @@ class ReusedFactorization:
     what that factorization cost — total cost within a factor of two of the best refresh schedule
     without knowing how fast the matrices drift; the times are read from ``clock`` (seconds).
     ``factorise(matrix, freedofs)``: the direct solver (default: NGSolve's sparse Cholesky, or
-    :class:`SuperLUInverse` when not symmetric)."""
+    :class:`SuperLUInverse` with one nested-dissection ordering for the whole sequence when not
+    symmetric)."""
 
     def __init__(self, freedofs, symmetric: bool, tolerance: float = 1e-11, max_iterations: int = 25,
                  factorise: Callable[[ng.BaseMatrix, object], ng.BaseMatrix] | None = None, rent_or_buy: bool = False,
@@ -150,9 +195,12 @@ class ReusedFactorization:
         self.symmetric = symmetric
         self.tolerance = tolerance
         self.max_iterations = max_iterations
-        self.factorise = factorise or (
-            (lambda matrix, free: matrix.Inverse(free, inverse="sparsecholesky")) if symmetric else SuperLUInverse
-        )
+        if factorise is None and not symmetric:
+            ordering = NestedDissectionCache()  # the matrices of a sequence share their pattern
+
+            def factorise(matrix, free):
+                return SuperLUInverse(matrix, free, ordering)
+        self.factorise = factorise or (lambda matrix, free: matrix.Inverse(free, inverse="sparsecholesky"))
         self.rent_or_buy = rent_or_buy
         self.clock = clock
         self._factor = None
