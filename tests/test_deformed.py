@@ -207,3 +207,14 @@ def test_an_inverting_motion_is_refused_with_its_location(monkeypatch):
     monkeypatch.setattr(deformed, "MIN_JACOBIAN", 0.9999)
     with ng.TaskManager(), pytest.raises(deformed.DeformedMeshError, match=r"Jacobian .* at x, y, z = "):
         deformed.deformed_mesh(sc, contact)
+
+
+def test_geometry_lengths_that_differ_in_their_last_bits_give_one_geometry():
+    """The indentation of 20 g / 60° (medium) on one and on two threads (5e-18 m apart, and
+    netgen meshed the two differently): rounded to the same length, within half a quantum."""
+    from rfasim.geometry.deformed import GEOMETRY_LENGTH_QUANTUM, geometry_length
+
+    one, two = 0.0008549881662695398, 0.0008549881662695343
+    assert geometry_length(one) == geometry_length(two)
+    assert abs(geometry_length(one) - one) <= GEOMETRY_LENGTH_QUANTUM / 2
+    assert geometry_length(-0.00047959757256789) == geometry_length(-0.00047959757256791)

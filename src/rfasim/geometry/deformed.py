@@ -78,6 +78,19 @@ INVERSE_MAX_ITERATIONS = 60
 SURFACE_SAMPLE_FRACTION = 0.2
 #: radius [m] around the tip within which the surface is sampled at that fine spacing (1 mm beyond)
 SURFACE_FINE_RADIUS = 6e-3
+#: the lengths that netgen's geometry is built from (the indentation δ, the cut plane's height)
+#: are rounded to this [m]: the contact stage's δ differs between thread counts in its last bits
+#: (summation order; 5e-18 m at 20 g / 60°), and netgen meshes two geometries that differ by so
+#: little differently (147 172 against 147 130 elements there, 3 % in V; docs/deformed.md).
+#: 1 nm is ~1e-5 of the smallest element
+GEOMETRY_LENGTH_QUANTUM = 1e-9
+
+
+def geometry_length(length: float) -> float:
+    """``length`` [m] rounded to :data:`GEOMETRY_LENGTH_QUANTUM` (for the mesher's geometry)."""
+    return round(length / GEOMETRY_LENGTH_QUANTUM) * GEOMETRY_LENGTH_QUANTUM
+
+
 #: u is used within this fraction of the block radius (the block mesh's faceted rim lies inside
 #: the circle); beyond it u ≈ 2 % of δ (docs/contact.md) and is taken as 0
 BLOCK_RADIUS_FRACTION = 0.95
@@ -333,11 +346,11 @@ def deformed_mesh(scenario: Scenario, contact: ContactResult) -> DeformedDomain:
     """The mesh of blood + deformed tissue + catheter for ``contact`` (module doc, steps 1–4).
     Call inside ``ng.TaskManager()``."""
     radius = scenario.catheter.si("diameter_mm") / 2
-    depth = contact.indentation
+    depth = geometry_length(contact.indentation)
     spacing = SURFACE_SAMPLE_FRACTION * resolution_of(scenario).contact_h_mm * 1e-3
     samples = deformed_surface_samples(contact, spacing)
     cut = cut_depth(contact, radius)
-    surface_z = -(depth - cut)
+    surface_z = geometry_length(-(depth - cut))
     # the wall layers go into the moved mesh, where they can follow the deformed tissue surface
     placed = scenario.model_copy(update={"placement": scenario.placement.model_copy(update={"indentation_mm": depth * 1e3}),
                                          "mesh": scenario.mesh.model_copy(update={"wall_layer_count": 0})})
