@@ -12,8 +12,9 @@ Right preconditioner, upper block-triangular (SIMPLE-type; Elman, Silvester & Wa
     z_p = S̃⁻¹ r_p,   z_u = F̃⁻¹ (r_u − Bᵀ z_p),   S = C − B diag(F)⁻¹ Bᵀ,
 
 with F̃⁻¹ one symmetric Gauss–Seidel sweep on F and S̃⁻¹ one smoothed-aggregation AMG V-cycle on
-S (pyamg; its coarsest level solved by sparse LU). At the flow's Δt = 2 ms the velocity block is dominated by its diagonal (mass,
-convection, SUPG, LSIC: ν/h² is ~1 % of 1/Δt), so one sweep suffices. Both parts are rebuilt from
+S (pyamg; its coarsest level solved by sparse LU). At the flow's Δt = 2 ms the velocity block
+is dominated by its diagonal (mass, convection, SUPG, LSIC: ν/h² is ~1 % of 1/Δt), so one sweep
+suffices. Both parts are rebuilt from
 every step's matrix: an old one preconditions a later step about twice as badly, and the set-up
 costs about as much as two iterations. Flexible GMRes (pyamg.krylov.fgmres) because an AMG
 cycle is not a fixed linear operator; it stops at |b − A x| ≤ tol |b| (Euclidean, from the
