@@ -44,6 +44,11 @@ def free_block(matrix: ng.SparseMatrixd, free: np.ndarray):
     return full[free][:, free].tocsr()
 
 
+def _same_pattern(pattern: tuple[np.ndarray, np.ndarray] | None, pointers: np.ndarray, columns: np.ndarray) -> bool:
+    """Whether the CSR pattern (``pointers``, ``columns``) is the stored ``pattern`` (None: none stored)."""
+    return pattern is not None and np.array_equal(pattern[0], pointers) and np.array_equal(pattern[1], columns)
+
+
 class FixedPatternBlocks:
     """Blocks A[rows, columns] of a sequence of sparse matrices with one sparsity pattern (the
     steps of a time loop), as SciPy CSR matrices. Where each block's entries lie among A's
@@ -53,7 +58,7 @@ class FixedPatternBlocks:
 
     def __init__(self, blocks: dict[str, tuple[np.ndarray, np.ndarray]]):
         self.blocks = blocks
-        self._pattern: tuple[np.ndarray, np.ndarray] | None = None  # (columns, pointers) planned for
+        self._pattern: tuple[np.ndarray, np.ndarray] | None = None  # (pointers, columns) planned for
         self._plans: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int]]] = {}
 
     def _plan(self, columns: np.ndarray, pointers: np.ndarray, shape: tuple[int, int]) -> None:
@@ -66,15 +71,14 @@ class FixedPatternBlocks:
             block = numbered[rows][:, cols].tocsr()
             block.sort_indices()
             self._plans[name] = (block.data.astype(np.int64) - 1, block.indices.copy(), block.indptr.copy(), block.shape)
-        self._pattern = (columns.copy(), pointers.copy())
+        self._pattern = (pointers.copy(), columns.copy())
 
     def __call__(self, matrix: ng.SparseMatrixd) -> dict:
         """The blocks of ``matrix`` by name."""
         from scipy.sparse import csr_matrix
 
         values, columns, pointers = (np.asarray(a) for a in matrix.CSR())
-        if (self._pattern is None or not np.array_equal(self._pattern[1], pointers)
-                or not np.array_equal(self._pattern[0], columns)):
+        if not _same_pattern(self._pattern, pointers, columns):
             self._plan(columns, pointers, (matrix.height, matrix.width))
         return {name: csr_matrix((values[positions], indices, indptr), shape=shape)
                 for name, (positions, indices, indptr, shape) in self._plans.items()}
@@ -112,8 +116,7 @@ class NestedDissectionCache:
         self._order: np.ndarray | None = None
 
     def __call__(self, block) -> np.ndarray:
-        if (self._pattern is None or not np.array_equal(self._pattern[0], block.indptr)
-                or not np.array_equal(self._pattern[1], block.indices)):
+        if not _same_pattern(self._pattern, block.indptr, block.indices):
             self._order = nested_dissection(block)
             self._pattern = (block.indptr.copy(), block.indices.copy())
         return self._order

@@ -38,8 +38,8 @@ class TetP1Operator:
         inv = np.linalg.inv(jac)  # rows: gradients of λ_1..λ_3
         grads = np.concatenate([-inv.sum(axis=1, keepdims=True), inv], axis=1)  # (ne, 4, 3)
         self.grads = grads
-        self.stiffness = np.abs(det)[:, None, None] / 6 * (grads @ grads.transpose(0, 2, 1))  # ∫ ∇φ_i·∇φ_j
         self.volume = np.abs(det) / 6
+        self.stiffness = self.volume[:, None, None] * (grads @ grads.transpose(0, 2, 1))  # ∫ ∇φ_i·∇φ_j
         self.h = np.abs(det) ** (1 / 3)  # ngsolve's specialcf.mesh_size on a tetrahedron
         self.h_nu = viscous_length(self.h, 1 / np.linalg.norm(grads, axis=2).max(axis=1), 3, viscous_length_kind)
         scalar_ndof = space.components[0].ndof // 3
