@@ -32,6 +32,8 @@ from rfasim.study import case_folder, dask_client, run_case, study_from_data
 from rfasim.study.case import PLANE_FILE
 
 WINDOW_FIELDS = ("steps", "average_steps", "phase_steps", "phase_average_steps")
+#: two forces at most this far apart (relative) are two meshes of one case, not two cases
+MESH_PAIR_FORCE_STEP = 0.01
 
 
 def parse_case(text: str) -> tuple[float, float]:
@@ -56,8 +58,9 @@ def identity(run: dict) -> tuple[float, float, int]:
 
 
 def temperature_panels(runs: list[dict], out: Path) -> Path | None:
-    """Differences of T at RF off on the xz-plane: the first two meshes of one angle at the
-    smallest window, and every case between consecutive windows (None: no two runs to compare)."""
+    """Differences of T at RF off on the xz-plane: two meshes of one case (forces within
+    MESH_PAIR_FORCE_STEP) at the smallest window, and every case between consecutive windows
+    (None: no two runs to compare)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -74,8 +77,8 @@ def temperature_panels(runs: list[dict], out: Path) -> Path | None:
     smallest = min((run["window"] for run in runs), default=1)
     for angle in sorted({run["angle_deg"] for run in runs}):
         meshes = sorted((r for r in runs if r["angle_deg"] == angle and r["window"] == smallest), key=lambda r: r["force_g"])
-        if len(meshes) >= 2:
-            pairs.append((meshes[0], meshes[1], f"{meshes[1]['force_g']:g} g − {meshes[0]['force_g']:g} g, {angle:g}°, window ×{smallest}"))
+        pairs += [(a, b, f"{b['force_g']:g} g − {a['force_g']:g} g (two meshes), {angle:g}°, window ×{smallest}")
+                  for a, b in zip(meshes, meshes[1:]) if b["force_g"] - a["force_g"] <= MESH_PAIR_FORCE_STEP * a["force_g"]]
     for force, angle in sorted({(r["force_g"], r["angle_deg"]) for r in runs}):
         same = sorted((r for r in runs if (r["force_g"], r["angle_deg"]) == (force, angle)), key=lambda r: r["window"])
         pairs += [(a, b, f"window ×{b['window']} − ×{a['window']}, {force:g} g / {angle:g}°") for a, b in zip(same, same[1:])]
