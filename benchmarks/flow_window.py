@@ -67,7 +67,7 @@ def temperature_panels(runs: list[dict], out: Path) -> Path | None:
     import matplotlib.pyplot as plt
 
     from rfasim.atomic import atomic_write
-    from rfasim.report.figures import catheter_mask
+    from rfasim.report.figures import draw_catheter
 
     def plane(run):
         with np.load(case_folder(out, run["key"]) / PLANE_FILE) as data:
@@ -93,15 +93,11 @@ def temperature_panels(runs: list[dict], out: Path) -> Path | None:
         limit = float(np.nanpercentile(np.abs(difference), 99.5)) or 1.0
         image = ax.pcolormesh(first["x_mm"], first["z_mm"], difference, cmap="RdBu_r", vmin=-limit, vmax=limit, shading="auto")
         fig.colorbar(image, ax=ax, label="ΔT at RF off [K]")
-        ax.contourf(first["x_mm"], first["z_mm"], catheter_mask(first).astype(float), levels=[0.5, 1.5], colors=["0.6"])
+        draw_catheter(ax, first)
         for sampled, style in ((first, "-"), (second, "--")):
             ax.contour(sampled["x_mm"], sampled["z_mm"], sampled["lesion_field"], levels=[float(sampled["lesion_threshold"])],
                        colors="g", linewidths=0.8, linestyles=style)
-        ax.axhline(0.0, color="k", lw=0.5, ls="--")
-        ax.set_aspect("equal")
         ax.set_title(title, fontsize=8)
-        ax.set_xlabel("x [mm] (blood flow →)")
-        ax.set_ylabel("z [mm]")
     for ax in list(axes.flat)[len(pairs):]:
         ax.set_axis_off()
     fig.tight_layout()

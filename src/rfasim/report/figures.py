@@ -37,7 +37,8 @@ def catheter_mask(sampled: dict[str, np.ndarray]) -> np.ndarray:
     return np.isin(sampled["region"], catheter)
 
 
-def _draw_catheter(ax, sampled) -> None:
+def draw_catheter(ax, sampled) -> None:
+    """The catheter (grey), the undeformed tissue surface (dashed) and the axes of an xz-plane sample."""
     ax.contourf(sampled["x_mm"], sampled["z_mm"], catheter_mask(sampled).astype(float), levels=[0.5, 1.5], colors=["0.6"])
     ax.axhline(0.0, color="k", lw=0.6, ls="--")
     ax.set_xlabel("x [mm] (blood flow →)")
@@ -63,7 +64,7 @@ def temperature_figure(sampled: dict[str, np.ndarray], threshold: float, title: 
         ux, uz = (np.where(fluid, sampled[k], 0.0) for k in ("velocity_x", "velocity_z"))
         ax.streamplot(sampled["x_mm"][0], sampled["z_mm"][:, 0], ux, uz, start_points=streamline_starts_mm,
                       color="deepskyblue", linewidth=0.8, arrowsize=0.6, density=4, integration_direction="forward")
-    _draw_catheter(ax, sampled)
+    draw_catheter(ax, sampled)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
@@ -76,7 +77,7 @@ def field_figure(sampled: dict[str, np.ndarray], title: str, path: Path) -> None
     field = np.ma.masked_where(catheter_mask(sampled) | (sampled["electric_field_v_per_m"] <= 0), sampled["electric_field_v_per_m"])
     image = ax.pcolormesh(sampled["x_mm"], sampled["z_mm"], field, norm=LogNorm(vmin=max(field.min(), field.max() * 1e-3), vmax=field.max()), cmap="viridis", shading="auto")
     fig.colorbar(image, ax=ax, label="|E| [V/m]")
-    _draw_catheter(ax, sampled)
+    draw_catheter(ax, sampled)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
