@@ -46,7 +46,7 @@ REQUIRED_KEYS = {
     "initial_impedance_ohm", "impedance_rf_end_ohm", "impedance_drop_rf_ohm", "max_power_error",
     "wall_time_s",
 }
-FILES = {"summary.json", "config.json", "timeseries.csv", "rf_off.vtu", "final.vtu", "fields.pvd", "fields", "flow.vtu",
+FILES = {"summary.json", "config.json", "timeseries.csv", "rf_off.vtu", "final.vtu", "fields.pvd", "fields", "flow.vtu", "flow_probes.csv",
          "contact.vtu", "temperature_lesion.png", "electric_field.png", "timeseries.png", "contact_patch.png", "energy_ledger.png"}
 #: the default run uses contact mechanics and blood flow; the divergence test needs neither
 PRESCRIBED_STILL = (SCENARIO.replace("[flow]\n", '[flow]\nmodel = "still"\n')
@@ -100,6 +100,17 @@ def test_summary_reports_the_contact_and_flow_stages(finished_run):
     assert summary["irrigation_flux_ml_min"] == pytest.approx(17.0, rel=0.01)
     assert summary["flow_reynolds_catheter"] == pytest.approx(1020 * 0.5 * 2.33e-3 / 2.1e-3, rel=1e-6)
     assert set(summary["flow_phases"]) == {"17_ml_min", "2_ml_min"}
+    assert all(0 <= phase["probe_window_change"] < 1 for phase in summary["flow_phases"].values())
+
+
+def test_the_flow_probes_have_every_transient_step(finished_run):
+    out, _ = finished_run
+    rows = list(csv.DictReader((out / "flow_probes.csv").open()))
+    # [flow] steps = 6 at 17 mL/min, phase_steps = 3 at 2 mL/min, Δt = 2 ms from each phase's start
+    assert [float(r["irrigation_ml_min"]) for r in rows] == [17] * 6 + [2] * 3
+    assert [float(r["time_ms"]) for r in rows] == pytest.approx([2, 4, 6, 8, 10, 12, 2, 4, 6])
+    # the blood comes in along +x at 0.5 m/s and slows down at the catheter and the tissue
+    assert all(0 < float(r["tip_ux"]) < 0.5 and 0 < float(r["upstream_ux"]) < 0.5 for r in rows)
 
 
 def test_timeseries_has_every_step(finished_run):

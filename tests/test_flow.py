@@ -68,6 +68,7 @@ def test_transient_mean_conserves_mass_and_reports_its_window():
     assert abs(d["mass_imbalance"]) < 1e-3
     assert d["steps"] == 3 and d["average_steps"] == 2
     assert 0 < d["mean_window_change_tip"] < 1 and 0 < d["mean_window_change"] < 1
+    assert 0 < d["probe_window_change"] < 1
 
 
 def test_later_phases_reuse_the_first_phase_factorisations():

@@ -231,7 +231,8 @@ def flow_summary(run: RunResult) -> dict:
     if not run.flow:
         return {"blood_flow": "still blood (flow.model = still)"}
     first = next(iter(run.flow.values()))
-    keep = ("irrigation_flux_ml_min", "mass_imbalance", "projection_fallback_to_mixed", "converged", "wall_time_s")
+    keep = ("irrigation_flux_ml_min", "mass_imbalance", "projection_fallback_to_mixed", "converged", "probe_window_change",
+            "wall_time_s")
     return {
         "blood_flow": "Navier–Stokes, one field per irrigation phase",
         "irrigation_flux_ml_min": first.diagnostics["irrigation_flux_ml_min"],
@@ -258,6 +259,24 @@ def timeseries_csv(run: RunResult) -> str:
     writer.writeheader()
     for row in rows:
         writer.writerow({k: ("" if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()})
+    return buffer.getvalue()
+
+
+def flow_probes_csv(run: RunResult) -> str | None:
+    """The flow probes of every irrigation phase, one row per transient step (None: no probes),
+    time from the phase's start state in ms."""
+    rows = []
+    for rate, field in run.flow.items():
+        series = dict(field.probes)
+        times = series.pop("time_s", [])
+        rows += [{"irrigation_ml_min": rate, "time_ms": 1e3 * t} | {name: values[k] for name, values in series.items()}
+                 for k, t in enumerate(times)]
+    if not rows:
+        return None
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
     return buffer.getvalue()
 
 

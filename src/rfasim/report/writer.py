@@ -15,7 +15,7 @@ from rfasim.pipeline import RunResult
 from rfasim.report import figures
 from rfasim.report.contact_output import contact_figure, write_contact_vtk
 from rfasim.report.fields import flow_fields, plane_flow, snapshot_fields, write_field_series, write_vtk
-from rfasim.report.summary import summary, timeseries_csv, timeseries_rows
+from rfasim.report.summary import flow_probes_csv, summary, timeseries_csv, timeseries_rows
 
 
 def checkpoint_folder(out: Path) -> Path:
@@ -68,6 +68,9 @@ def _write_contents(run: RunResult, folder: Path) -> dict:
     }
     if run.flow:
         write_vtk(run.mesh, flow_fields(run), folder / "flow")
+        probes = flow_probes_csv(run)
+        if probes is not None:
+            (folder / "flow_probes.csv").write_text(probes)
     velocity, starts = plane_flow(run)
     planar |= velocity
     if run.contact is not None:

@@ -16,6 +16,7 @@ from rfasim.physics.fem import ReusedFactorization
 from rfasim.physics.flow.block_solver import BlockPreconditionedSolver
 from rfasim.physics.flow.settings import FLUID, NO_SLIP, FlowField, FlowSolverSettings
 from rfasim.physics.flow.momentum import StabilisedNavierStokes, transient_linear_solver
+from rfasim.physics.flow.probes import FlowProbes, probe_regions
 from rfasim.physics.flow.projection import DivergenceFreeProjection
 
 
@@ -115,6 +116,7 @@ class IrrigationFlow:
         for dof in np.concatenate([held + c * self.scalar_ndof for c in range(3)]):
             ns.freedofs[int(dof)] = False
         self._transient_solver: ReusedFactorization | BlockPreconditionedSolver | None = None
+        self._probes: FlowProbes | None = None
         self.projection = DivergenceFreeProjection(mesh, "|".join(NO_SLIP), method=settings.projection,
                                                    order=settings.projection_order)
 
@@ -122,6 +124,13 @@ class IrrigationFlow:
         if self._transient_solver is None:
             self._transient_solver = transient_linear_solver(self.momentum.freedofs, settings, self.momentum.velocity_dofs())
         return self._transient_solver
+
+    def _flow_probes(self, settings: FlowSolverSettings) -> FlowProbes:
+        if self._probes is None:
+            regions = probe_regions(self.mesh, self.tip, settings.diagnostic_ball_radius_mm * 1e-3, settings.diagnostic_layer_mm * 1e-3)
+            self._probes = FlowProbes(self.momentum.space.components[0], regions)
+        self._probes.reset()
+        return self._probes
 
     def solve(self, irrigation_ml_min: float, settings: FlowSolverSettings = FlowSolverSettings(),
               initial: FlowField | None = None, transient: tuple[float, int] | None = None) -> FlowField:
@@ -152,14 +161,16 @@ class IrrigationFlow:
         fixed = ns.fixed_dofs()
         guess.vec.FV().NumPy()[fixed] = ns.boundary.vec.FV().NumPy()[fixed]
         setup_s = time.perf_counter() - start
-        halves = None
+        halves = probes = None
         if transient is not None:
             info = ns.transient(*transient, initial=guess)
         elif settings.mode == "steady":
             info = ns.steady(guess)
         elif settings.mode == "transient_mean":
+            probes = self._flow_probes(settings)
             info = ns.transient(settings.time_step_s, settings.steps, initial=guess, average_steps=settings.average_steps,
-                                linear=self._transient_linear_solver(settings))
+                                linear=self._transient_linear_solver(settings),
+                                on_step=lambda t, state: probes.record(t, state.components[0]))
             info["converged"] = 1.0  # a mean over a window, not an iteration (see mean_window_change)
             halves = ns.halves
         else:
@@ -192,6 +203,9 @@ class IrrigationFlow:
             "projection_wall_s": projection_s,
             **timings,
         }
+        if probes is not None:
+            field.probes = probes.series()
+            field.diagnostics["probe_window_change"] = probes.window_change(int(info["average_steps"]), self.inflow_speed)
         if halves is not None:
             # how much the mean still depends on the window: first half vs second half of it,
             # relative L2 over the fluid and over a ball around the tip

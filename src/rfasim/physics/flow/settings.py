@@ -68,6 +68,9 @@ class FlowSolverSettings:
     #: transient_mean: ball around the tip centre of the diagnostic mean_window_change_tip
     #: (the electrode and its near wake)
     diagnostic_ball_radius_mm: float = 5.0
+    #: transient_mean: thickness of the fluid layer above the tissue surface whose mean velocity
+    #: upstream and downstream of the tip the flow probes record (rfasim.physics.flow.probes)
+    diagnostic_layer_mm: float = 1.0
     #: "vectorised": numpy element matrices on affine tetrahedra (3D, order 1; ~10× faster);
     #: "symbolic": NGSolve forms (any dimension and order, curved elements)
     assembly: Literal["vectorised", "symbolic"] = "vectorised"
@@ -86,3 +89,5 @@ class FlowField:
     irrigation_ml_min: float
     inlet_speed: ng.GridFunction  # |w·n| of the saline entering the channel [m/s] (inlet_normal_speed)
     diagnostics: dict[str, float] = field(default_factory=dict)
+    #: transient_mean: the flow probes per step (rfasim.physics.flow.probes.FlowProbes.series)
+    probes: dict[str, list[float]] = field(default_factory=dict)
