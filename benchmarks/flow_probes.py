@@ -76,12 +76,13 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=640)
     parser.add_argument("--resolution", default=None)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--outflow", default=None, help="[flow] outflow (default: the scenario's)")
     args = parser.parse_args()
     force, angle = args.case
     defaults = build_scenario().flow
     case = case_of(force, angle, 1, args.resolution)
     data = json.loads(case.scenario_json)
-    data["flow"] |= {"steps": args.steps, "average_steps": args.steps // 2}
+    data["flow"] |= {"steps": args.steps, "average_steps": args.steps // 2} | ({"outflow": args.outflow} if args.outflow else {})
     scenario = build_scenario(data)
     ng.SetNumThreads(args.threads)
     started = time.perf_counter()
@@ -90,7 +91,7 @@ def main() -> None:
     field = next(iter(configuration.flow.values()))
     first_window_s = defaults.steps * defaults.time_step_s
     means = window_means(field.probes, first_window_s)
-    stem = f"flow_probes_{force:g}g_{angle:g}deg"
+    stem = f"flow_probes_{force:g}g_{angle:g}deg_{scenario.flow.outflow}"
     args.out.mkdir(parents=True, exist_ok=True)
     buffer = io.StringIO()
     writer = csv.writer(buffer)

@@ -495,3 +495,14 @@ def test_wall_layers_take_the_block_solver_unless_the_viscous_length_is_the_volu
     assert flow_settings(layered, later_phase=False).transient_block_fallback
     explicit = build_scenario(overrides={"flow": {"linear_solver": "block"}})
     assert not flow_settings(explicit, later_phase=False).transient_block_fallback
+
+
+def test_the_outflow_is_the_directional_do_nothing_condition_unless_asked_otherwise():
+    from rfasim.pipeline import flow_settings
+
+    assert build_scenario().flow.outflow == "directional_do_nothing"
+    assert flow_settings(build_scenario(), later_phase=False).backflow_stabilisation
+    plain = build_scenario(overrides={"flow": {"outflow": "do_nothing"}})
+    assert not flow_settings(plain, later_phase=True).backflow_stabilisation
+    with pytest.raises(ConfigError, match="outflow"):
+        build_scenario(overrides={"flow": {"outflow": "open"}})

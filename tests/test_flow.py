@@ -182,6 +182,46 @@ def test_vectorised_assembly_equals_the_symbolic_forms_on_affine_elements(viscou
     assert np.linalg.norm(r - s) < 1e-12 * np.linalg.norm(s)
 
 
+@pytest.mark.parametrize("wind_x", [-0.3, 0.3])
+def test_the_backflow_term_is_half_the_inflowing_normal_speed_times_the_face_mass(wind_x):
+    """Directional do-nothing on the box's outlet (n = e_x): the operator gains ½ (w·n)⁻ ∫ u·v ds,
+    i.e. 0.15 ∫ u·v ds where the wind flows back in at 0.3 m/s, nothing where it leaves."""
+    from rfasim.physics.flow.vectorised import TetP1Operator
+
+    mesh = _box()
+    ns = StabilisedNavierStokes(mesh, 1e-2, "inlet|wall", "blood")
+    ns.state.components[0].Set(ng.CF((wind_x, 0.2, 0.0)))
+    outlet = [el for el in mesh.Elements(ng.BND) if el.mat == "outlet"]
+    triangles = np.array([[v.nr for v in el.vertices] for el in outlet])
+    rhs = ns.state.vec.CreateVector()
+    plain = TetP1Operator(mesh, ns.space, "blood", ns.nu, "min_height")
+    without = plain.assemble(ns.state.vec, 100.0, rhs).AsVector().FV().NumPy().copy()
+    plain.set_backflow_faces(mesh, triangles, np.tile([1.0, 0.0, 0.0], (len(triangles), 1)))
+    with_term = plain.assemble(ns.state.vec, 100.0, rhs)
+    x = ns.state.vec.CreateVector()
+    x.FV().NumPy()[:] = np.random.default_rng(1).standard_normal(len(x))
+    difference = with_term.CreateColVector()
+    difference.data = with_term * x
+    with_term.AsVector().FV().NumPy()[:] = without
+    difference.data -= with_term * x
+    (u, _), (v, _) = ns.space.TnT()
+    face_mass = ng.BilinearForm(ns.space)
+    face_mass += 0.5 * max(-wind_x, 0.0) * u * v * ng.ds("outlet")
+    face_mass.Assemble()
+    expected = difference.CreateVector()
+    expected.data = face_mass.mat * x
+    assert np.linalg.norm(difference.FV().NumPy() - expected.FV().NumPy()) <= 1e-12 * max(np.linalg.norm(expected.FV().NumPy()), 1.0)
+    if wind_x < 0:
+        assert np.linalg.norm(expected.FV().NumPy()) > 0
+
+
+def test_a_flow_whose_probes_exceed_the_divergence_limit_stops():
+    """Here the limit is 0.1 × 0.5 m/s, which the uniform start exceeds at the first step."""
+    sc, meshed = _catheter()
+    with ng.TaskManager(), pytest.raises(FloatingPointError, match="diverged at t = 2 ms"):
+        solve_flow(meshed.mesh, sc, meshed, 17.0, settings=replace(QUICK_MEAN, divergence_speed_factor=0.1))
+
+
 def test_the_viscous_length_is_h_on_a_regular_tetrahedron_and_the_thickness_of_a_thin_one():
     """rfasim.physics.flow.stabilisation: h_ν = min(h, c·h_min) is ngsolve's h = (6V)^⅓ on the
     regular tetrahedron and c times the height of a flat one (a wall-layer element: 0.02 mm

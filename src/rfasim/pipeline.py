@@ -156,6 +156,7 @@ def flow_settings(scenario: Scenario, later_phase: bool) -> FlowSolverSettings:
                               transient_solver=f.linear_solver_for(scenario.mesh.wall_layer_count),
                               transient_block_fallback=f.linear_solver == "auto",
                               viscous_length=f.viscous_stabilisation_length,
+                              backflow_stabilisation=f.outflow == "directional_do_nothing",
                               projection_order=ADVECTING_SPACE_ORDERS[f.advecting_velocity_space])
 
 

@@ -260,6 +260,13 @@ class FlowConfig(Section):
         "factorisation), keeps the walls up to that correction (1.07 ×; the default since 2026-12-24)",
         source="docs/flow.md, 'The advecting velocity at the walls'",
     )
+    outflow: Literal["do_nothing", "directional_do_nothing"] = option(
+        "directional_do_nothing", "the open part of the chamber wall (model.md: zero pressure): do_nothing, "
+        "ν∂u/∂n − p n = 0; directional_do_nothing, the same where the flow leaves and −½ (u·n)⁻ u added where it "
+        "re-enters (Braack & Mucha 2014), which keeps a wake crossing it from feeding energy in: with do_nothing the "
+        "flow at 60° diverges after ~160 ms where the shaft's wake crosses the outflow (docs/flow.md, 'Backflow at the outflow')",
+        source="Braack & Mucha, J. Comput. Math. 32 (2014) 507-521; docs/flow.md",
+    )
     time_step_s: float = quantity(2e-3, "s", "choose (window study, docs/flow.md)", "time step of the transient flow", gt=0)
     steps: int = option(40, "transient steps of the first irrigation phase (development + averaging)")
     average_steps: int = option(20, "the last this many steps are averaged")

@@ -31,6 +31,18 @@ def _boundary_faces(mesh: ng.Mesh, boundary: str) -> list[tuple[int, np.ndarray]
     return faces
 
 
+def _outflow_faces(mesh: ng.Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (nf, 3), outward unit normals (nf, 3)) of the do-nothing part of the chamber wall:
+    the blood_lateral triangles with centroid x ≥ 0, the normal radial."""
+    points = mesh.ngmesh.Coordinates()
+    triangles = np.array([[v.nr for v in el.vertices] for el in mesh.Elements(ng.BND) if el.mat == names.BLOOD_LATERAL],
+                         dtype=np.int64)
+    centroids = points[triangles].mean(axis=1)
+    outflow = centroids[:, 0] >= 0
+    radial = centroids[outflow] * np.array([1.0, 1.0, 0.0])
+    return triangles[outflow], radial / np.linalg.norm(radial, axis=1, keepdims=True)
+
+
 def _blocked_pore_faces(mesh: ng.Mesh) -> list[tuple[int, list[int]]]:
     """(face number, vertices) of pore outlets that open onto tissue (possible when the
     catheter is tilted or pressed in): walls for the flow, not outlets."""
@@ -110,7 +122,8 @@ class IrrigationFlow:
         blocked_vertices = np.array(sorted({v for _, vs in self.blocked for v in vs}), dtype=np.int64)
         self.momentum = ns = StabilisedNavierStokes(mesh, flow.dynamic_viscosity / flow.density,
                                                     "|".join((*NO_SLIP, names.IRRIGATION_INLET)), FLUID, order=1,
-                                                    settings=settings)
+                                                    settings=settings,
+                                                    backflow_faces=_outflow_faces(mesh) if settings.backflow_stabilisation else None)
         self.scalar_ndof = ns.space.components[0].ndof // 3
         held = np.concatenate([self.inflow_vertices, blocked_vertices])
         for dof in np.concatenate([held + c * self.scalar_ndof for c in range(3)]):
@@ -168,9 +181,18 @@ class IrrigationFlow:
             info = ns.steady(guess)
         elif settings.mode == "transient_mean":
             probes = self._flow_probes(settings)
+            limit = settings.divergence_speed_factor * self.inflow_speed
+
+            def record(t: float, state: ng.GridFunction) -> None:
+                probes.record(t, state.components[0])
+                name, value = probes.largest()
+                if not abs(value) <= limit:
+                    raise FloatingPointError(
+                        f"the transient flow diverged at t = {1e3 * t:.0f} ms: the probe {name} reads {value:.3g} m/s, more "
+                        f"than {settings.divergence_speed_factor:g} × the inflow speed (docs/flow.md, 'Backflow at the outflow')")
+
             info = ns.transient(settings.time_step_s, settings.steps, initial=guess, average_steps=settings.average_steps,
-                                linear=self._transient_linear_solver(settings),
-                                on_step=lambda t, state: probes.record(t, state.components[0]))
+                                linear=self._transient_linear_solver(settings), on_step=record)
             info["converged"] = 1.0  # a mean over a window, not an iteration (see mean_window_change)
             halves = ns.halves
         else:

@@ -24,7 +24,8 @@ class StabilisedNavierStokes:
     part of one face); everything else is do-nothing (ν∂u/∂n − p n = 0)."""
 
     def __init__(self, mesh: ng.Mesh, viscosity: float, dirichlet: str, definedon: str | None = None, order: int = 1,
-                 extra_dirichlet: np.ndarray | None = None, settings: FlowSolverSettings = FlowSolverSettings()):
+                 extra_dirichlet: np.ndarray | None = None, settings: FlowSolverSettings = FlowSolverSettings(),
+                 backflow_faces: tuple[np.ndarray, np.ndarray] | None = None):
         self.mesh = mesh
         self.nu = viscosity
         self.settings = settings
@@ -45,6 +46,9 @@ class StabilisedNavierStokes:
         self._system = None  # (form, rhs) with the wind and the previous step = self.state
         self._increment = None  # the last step's change of the state (initial guess of the next)
         self.timings = {"assembly_s": 0.0, "linear_solve_s": 0.0}
+        #: (triangles, outward normals) of a do-nothing boundary stabilised against backflow
+        #: (TetP1Operator.set_backflow_faces; the vectorised assembly only)
+        self.backflow_faces = backflow_faces
 
     def restart(self, settings: FlowSolverSettings) -> None:
         """Begin a new solve (another irrigation phase) on the same operator: new settings, zeroed
@@ -99,6 +103,8 @@ class StabilisedNavierStokes:
         if self._system is None:
             if self.settings.assembly == "vectorised" and self.mesh.dim == 3 and self.order == 1 and self.definedon:
                 self._system = TetP1Operator(self.mesh, self.space, self.definedon, self.nu, self.settings.viscous_length)
+                if self.backflow_faces is not None:
+                    self._system.set_backflow_faces(self.mesh, *self.backflow_faces)
             else:
                 self._system = self._form(self.state.components[0], self._inv_dt, self.state.components[0])
         if isinstance(self._system, TetP1Operator):

@@ -68,6 +68,12 @@ class FlowProbes:
         self.times.append(time)
         self.values.append(self.weights @ velocity.vec.FV().NumPy())
 
+    def largest(self) -> tuple[str, float]:
+        """(name, value) of the latest record's probe of largest magnitude."""
+        latest = self.values[-1]
+        k = int(np.argmax(np.abs(latest)))
+        return self.names[k], float(latest[k])
+
     def series(self) -> dict[str, list[float]]:
         """``time_s`` and one list per probe [m/s], in recording order."""
         values = np.array(self.values).reshape(len(self.times), len(self.names))

@@ -61,6 +61,9 @@ class FlowSolverSettings:
     #: wall-normal thickness in a wall layer); "volume", ngsolve's h = |det J|^(1/d) (several layer
     #: thicknesses in a wall layer; docs/flow.md, "Stabilisation in the wall layers")
     viscous_length: Literal["min_height", "volume"] = "min_height"
+    #: the do-nothing outflow with the directional do-nothing term −½ (w·n)⁻ u where a wake flows
+    #: back in (TetP1Operator.set_backflow_faces; docs/flow.md, "Backflow at the outflow")
+    backflow_stabilisation: bool = True
     projection: Literal["hybrid", "mixed"] = "hybrid"  # the projection's solver (same solution)
     #: the advecting velocity's H(div) space: 0 RT0, 1 BDM1 (rfasim.physics.flow.projection;
     #: flow.advecting_velocity_space)
@@ -71,6 +74,10 @@ class FlowSolverSettings:
     #: transient_mean: thickness of the fluid layer above the tissue surface whose mean velocity
     #: upstream and downstream of the tip the flow probes record (rfasim.physics.flow.probes)
     diagnostic_layer_mm: float = 1.0
+    #: transient_mean: stop as diverged once a probe's mean velocity exceeds this many times the
+    #: inflow speed (an inviscid flow round a cylinder peaks at 2×, and the probes are means over
+    #: 5 mm regions; the diverging tilted flows of docs/flow.md reach 2–60×)
+    divergence_speed_factor: float = 2.0
     #: "vectorised": numpy element matrices on affine tetrahedra (3D, order 1; ~10× faster);
     #: "symbolic": NGSolve forms (any dimension and order, curved elements)
     assembly: Literal["vectorised", "symbolic"] = "vectorised"

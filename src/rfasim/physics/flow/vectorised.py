@@ -62,6 +62,35 @@ class TetP1Operator:
         bounds = np.linspace(0, len(nodes), 4 * threads + 1).astype(int)
         self.chunks = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
         self.threads = threads
+        self.backflow = None
+
+    def set_backflow_faces(self, mesh: ng.Mesh, triangles: np.ndarray, normals: np.ndarray) -> None:
+        """Stabilise the do-nothing boundary against backflow on ``triangles`` ((nf, 3) vertex
+        numbers, 0-based; ``normals`` (nf, 3) unit, out of the fluid): the directional do-nothing
+        condition ν∂u/∂n − p n − ½ (w·n)⁻ u = 0 (Braack & Mucha 2014), i.e. the term
+        −½ ∫ (w·n)⁻ u·v ds with (a)⁻ = min(a, 0) and the wind at the face centroid. It does nothing
+        where the fluid leaves (w·n ≥ 0); where a wake re-enters, it takes out the kinetic energy
+        ½ (w·n) |u|² that the convective term would bring in, which otherwise grows without bound."""
+        x = vertex_positions(mesh)[triangles]
+        area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+        dofs = np.concatenate([triangles + c * self.scalar_ndof for c in range(3)], axis=1)  # (nf, 9)
+        blocks = [dofs[:, 3 * c:3 * c + 3] for c in range(3)]
+        rows = np.concatenate([np.broadcast_to(b[:, :, None], (len(b), 3, 3)) for b in blocks], axis=1)  # (nf, 9, 3)
+        columns = np.concatenate([np.broadcast_to(b[:, None, :], (len(b), 3, 3)) for b in blocks], axis=1)
+        self.backflow = {
+            "dofs": dofs,
+            "normals": np.asarray(normals, dtype=float),
+            "mass": area[:, None, None] * (np.ones((3, 3)) + np.eye(3)) / 12,  # ∫ φ_i φ_j ds
+            "positions": entry_positions(self.matrix, rows.ravel(), columns.ravel()).reshape(len(triangles), -1),
+        }
+
+    def _backflow_values(self, values: np.ndarray) -> np.ndarray:
+        """The backflow term's entries at :attr:`backflow`'s positions (wind = ``values``' velocity)."""
+        b = self.backflow
+        wind = values[b["dofs"]].reshape(-1, 3, 3).mean(axis=2)  # centroid velocity, (nf, 3 components)
+        weight = -0.5 * np.minimum((wind * b["normals"]).sum(axis=1), 0.0)
+        block = weight[:, None, None] * b["mass"]
+        return np.tile(block, (1, 3, 1))  # the same (3, 3) block for u_x, u_y, u_z
 
     def _element_system(self, wind: np.ndarray, inv_dt: float, elements: slice = slice(None)):
         """(ne, 16, 16) element matrices [test, trial] of the operator and (ne, 16) element
@@ -117,6 +146,10 @@ class TetP1Operator:
 
         with ThreadPoolExecutor(self.threads) as pool:
             parts = list(pool.map(chunk, self.chunks))
-        self.matrix.AsVector().FV().NumPy()[:] = sum(part[0] for part in parts)
+        entries = sum(part[0] for part in parts)
+        if self.backflow is not None:
+            entries += np.bincount(self.backflow["positions"].ravel(), weights=self._backflow_values(values).ravel(),
+                                   minlength=self.nze)
+        self.matrix.AsVector().FV().NumPy()[:] = entries
         rhs.FV().NumPy()[:] = sum(part[1] for part in parts)
         return self.matrix
