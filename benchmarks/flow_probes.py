@@ -7,7 +7,7 @@ scenario, so the same mesh, as benchmarks/flow_window.py's case) and then only t
 (the RF irrigation rate) for ``--steps`` steps of the default Δt, with the flow probes
 (:mod:`rfasim.physics.flow.probes`: the mean velocity in the 5 mm ball around the tip and in the 1 mm
 fluid layer above the tissue upstream and downstream of it) at every step. Writes
-OUT/flow_probes_<force>g_<angle>deg.csv and .png: the probes against time, and the mean of each
+OUT/flow_probes_<force>g_<angle>deg_<outflow>.csv (as a run's flow_probes.csv) and .png: the probes against time, and the mean of each
 window [T/2, T] that the flow_window factors ×1, ×2, ×4, … average over (T = 80 ms × factor).
 Prints those window means as a Markdown table.
 """
@@ -15,8 +15,6 @@ Prints those window means as a Markdown table.
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
 import time
 from pathlib import Path
@@ -28,6 +26,7 @@ from flow_window import case_of, parse_case
 from rfasim.atomic import atomic_write, write_text
 from rfasim.config import build_scenario
 from rfasim.pipeline import StageLog, configure
+from rfasim.report.summary import flow_probes_csv
 
 
 def window_means(series: dict[str, list[float]], first_window_s: float) -> list[tuple[int, dict[str, float]]]:
@@ -93,13 +92,8 @@ def main() -> None:
     means = window_means(field.probes, first_window_s)
     stem = f"flow_probes_{force:g}g_{angle:g}deg_{scenario.flow.outflow}"
     args.out.mkdir(parents=True, exist_ok=True)
-    buffer = io.StringIO()
-    writer = csv.writer(buffer)
-    writer.writerow(["time_ms", *[name for name in field.probes if name != "time_s"]])
+    write_text(args.out / f"{stem}.csv", flow_probes_csv(configuration.flow))
     names = [name for name in field.probes if name != "time_s"]
-    for k, t in enumerate(field.probes["time_s"]):
-        writer.writerow([1e3 * t, *[field.probes[name][k] for name in names]])
-    write_text(args.out / f"{stem}.csv", buffer.getvalue())
     title = (f"{force:g} g / {angle:g}°, {scenario.flow.irrigation_rf_ml_min:g} mL/min, Δt = {1e3 * scenario.flow.time_step_s:g} ms, "
              f"{field.diagnostics['velocity_dofs']:.0f} dofs")
     figure(field.probes, means, first_window_s, title, args.out / f"{stem}.png")

@@ -13,6 +13,7 @@ from rfasim.geometry.meshing import vertex_positions
 from rfasim.geometry.tissue import region_tets
 from rfasim.lesion import superlevel_volume
 from rfasim.physics.electrothermal import safety_limits, segment_irrigation_ml_min
+from rfasim.physics.flow import FlowField
 from rfasim.pipeline import RunResult
 from rfasim.units import SI_FACTOR, mm
 
@@ -252,8 +253,8 @@ def timeseries_rows(run: RunResult) -> list[dict[str, float]]:
             for row, lesion in zip(run.electrothermal.timeseries, run.lesion.growth, strict=True)]
 
 
-def timeseries_csv(run: RunResult) -> str:
-    rows = timeseries_rows(run)
+def _csv_text(rows: list[dict]) -> str:
+    """``rows`` as CSV with a header of the first row's keys; NaN written as an empty field."""
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
     writer.writeheader()
@@ -262,22 +263,20 @@ def timeseries_csv(run: RunResult) -> str:
     return buffer.getvalue()
 
 
-def flow_probes_csv(run: RunResult) -> str | None:
-    """The flow probes of every irrigation phase, one row per transient step (None: no probes),
-    time from the phase's start state in ms."""
+def timeseries_csv(run: RunResult) -> str:
+    return _csv_text(timeseries_rows(run))
+
+
+def flow_probes_csv(fields: dict[float, FlowField]) -> str | None:
+    """The flow probes of every irrigation phase (rate [mL/min] → field), one row per transient
+    step (None: no probes), time from the phase's start state in ms."""
     rows = []
-    for rate, field in run.flow.items():
+    for rate, field in fields.items():
         series = dict(field.probes)
         times = series.pop("time_s", [])
         rows += [{"irrigation_ml_min": rate, "time_ms": 1e3 * t} | {name: values[k] for name, values in series.items()}
                  for k, t in enumerate(times)]
-    if not rows:
-        return None
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows(rows)
-    return buffer.getvalue()
+    return _csv_text(rows) if rows else None
 
 
 def human_summary(data: dict) -> str:

@@ -68,7 +68,7 @@ def _write_contents(run: RunResult, folder: Path) -> dict:
     }
     if run.flow:
         write_vtk(run.mesh, flow_fields(run), folder / "flow")
-        probes = flow_probes_csv(run)
+        probes = flow_probes_csv(run.flow)
         if probes is not None:
             (folder / "flow_probes.csv").write_text(probes)
     velocity, starts = plane_flow(run)

@@ -21,7 +21,9 @@ class StabilisedNavierStokes:
 
     ``dirichlet``: boundary names where the velocity is given (values set by the caller on
     :attr:`boundary`); ``extra_dirichlet``: further velocity dofs held fixed (e.g. the inflow
-    part of one face); everything else is do-nothing (ν∂u/∂n − p n = 0)."""
+    part of one face); everything else is do-nothing (ν∂u/∂n − p n = 0), on ``backflow_faces``
+    (the vectorised assembly) the directional do-nothing condition of
+    :meth:`TetP1Operator.set_backflow_faces`."""
 
     def __init__(self, mesh: ng.Mesh, viscosity: float, dirichlet: str, definedon: str | None = None, order: int = 1,
                  extra_dirichlet: np.ndarray | None = None, settings: FlowSolverSettings = FlowSolverSettings(),
