@@ -39,6 +39,9 @@ steps = 6
 average_steps = 3
 phase_steps = 3
 phase_average_steps = 2
+development_steps = 2
+max_steps = 6
+phase_max_steps = 3
 """
 REQUIRED_KEYS = {
     "depth_mm", "width_mm", "volume_mm3", "surface_width_mm", "isotherm50_depth_mm", "isotherm50_width_mm",
@@ -106,9 +109,10 @@ def test_summary_reports_the_contact_and_flow_stages(finished_run):
 def test_the_flow_probes_have_every_transient_step(finished_run):
     out, _ = finished_run
     rows = list(csv.DictReader((out / "flow_probes.csv").open()))
-    # [flow] steps = 6 at 17 mL/min, phase_steps = 3 at 2 mL/min, Δt = 2 ms from each phase's start
-    assert [float(r["irrigation_ml_min"]) for r in rows] == [17] * 6 + [2] * 3
-    assert [float(r["time_ms"]) for r in rows] == pytest.approx([2, 4, 6, 8, 10, 12, 2, 4, 6])
+    # [flow] 2 development steps of 8 ms and steps = 6 of 2 ms at 17 mL/min (max_steps = 6: the window
+    # stays), phase_steps = 3 at 2 mL/min from the phase's start
+    assert [float(r["irrigation_ml_min"]) for r in rows] == [17] * 8 + [2] * 3
+    assert [float(r["time_ms"]) for r in rows] == pytest.approx([8, 16, 18, 20, 22, 24, 26, 28, 2, 4, 6])
     # the blood comes in along +x at 0.5 m/s and slows down at the catheter and the tissue
     assert all(0 < float(r["tip_ux"]) < 0.5 and 0 < float(r["upstream_ux"]) < 0.5 for r in rows)
 

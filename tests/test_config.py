@@ -307,6 +307,10 @@ def test_wrong_type_string_for_power():
 def test_flow_averaging_window_must_fit_its_steps():
     assert config_error({"flow": {"steps": 10, "average_steps": 11}}).startswith("flow.average_steps")
     assert config_error({"flow": {"phase_steps": 4, "phase_average_steps": 0}}).startswith("flow.average_steps")
+    assert config_error({"flow": {"steps": 400}}).startswith("flow.max_steps")
+    assert config_error({"flow": {"phase_steps": 8, "phase_max_steps": 7}}).startswith("flow.max_steps")
+    assert config_error({"flow": {"development_steps": -1}}).startswith("flow.development_steps")
+    assert config_error({"flow": {"settle_tolerance": -0.01}}).startswith("flow.settle_tolerance")
 
 
 def test_wrong_type_for_a_section():

@@ -347,10 +347,8 @@ def test_a_hybrid_projection_that_loses_mass_is_redone_mixed(monkeypatch):
         assert np.linalg.norm(field.vec.FV().NumPy() - mixed.vec.FV().NumPy()) < 1e-12 * np.linalg.norm(mixed.vec.FV().NumPy())
 
 
-def test_averaging_a_steady_flow_returns_it():
-    """Channel flow (Re ≈ 10): the transient mean started from the steady state is that state.
-    Steady here = the fixed point of the same implicit-Euler step (pseudo-time Picard with a
-    constant step), since τ_M depends on Δt."""
+def _channel(settings: FlowSolverSettings = FlowSolverSettings()) -> tuple[ng.Mesh, StabilisedNavierStokes]:
+    """2D channel 2 × 0.5 (ν = 0.01, parabolic inflow of peak 0.2: Re ≈ 10), do-nothing outlet."""
     from netgen.occ import X, OCCGeometry, Rectangle
 
     face = Rectangle(2.0, 0.5).Face()
@@ -358,10 +356,17 @@ def test_averaging_a_steady_flow_returns_it():
     face.edges.Min(X).name = "inlet"
     face.edges.Max(X).name = "outlet"
     mesh = ng.Mesh(OCCGeometry(face, dim=2).GenerateMesh(maxh=0.08))
-    dt = 0.5
-    settings = FlowSolverSettings(pseudo_time_step_s=dt, pseudo_time_growth=1.0, tolerance=1e-11, max_iterations=60)
     ns = StabilisedNavierStokes(mesh, 0.01, "inlet|wall", order=1, settings=settings)
     ns.boundary.components[0].Set(ng.CF((16 * 0.2 * ng.y * (0.5 - ng.y), 0)), ng.BND, definedon=mesh.Boundaries("inlet"))
+    return mesh, ns
+
+
+def test_averaging_a_steady_flow_returns_it():
+    """Channel flow (Re ≈ 10): the transient mean started from the steady state is that state.
+    Steady here = the fixed point of the same implicit-Euler step (pseudo-time Picard with a
+    constant step), since τ_M depends on Δt."""
+    dt = 0.5
+    mesh, ns = _channel(FlowSolverSettings(pseudo_time_step_s=dt, pseudo_time_growth=1.0, tolerance=1e-11, max_iterations=60))
     with ng.TaskManager():
         assert ns.steady()["converged"]
         steady = ng.GridFunction(ns.space)
@@ -373,6 +378,36 @@ def test_averaging_a_steady_flow_returns_it():
     assert difference < 1e-8
     halves = [h.components[0] for h in ns.halves]
     assert ng.Integrate((halves[0] - halves[1]) ** 2, mesh) ** 0.5 < 1e-8 * ng.Integrate(u0**2, mesh) ** 0.5
+
+
+@pytest.mark.parametrize("answers, steps, settled", [([True], 6, 1.0), ([False, False, True], 14, 1.0), ([False] * 9, 18, 0.0)])
+def test_the_window_moves_on_until_it_is_settled_and_averages_its_last_steps(answers, steps, settled):
+    """From rest, 3 development steps of 0.2 s, then 6 steps of 0.05 s whose last 4 are the window.
+    Each False of ``settled`` moves the window on by 4 steps, within max_steps = 18 steps of 0.05 s;
+    the mean is that of the window's steps as on_step saw them."""
+    _, ns = _channel()
+    times, states = [], []
+
+    def record(t, state):
+        times.append(t)
+        states.append(state.vec.FV().NumPy().copy())
+
+    remaining = list(answers)
+    with ng.TaskManager():
+        info = ns.transient(0.05, 6, on_step=record, average_steps=4, development=(0.2, 3),
+                            settled=lambda: remaining.pop(0), max_steps=18)
+    assert info["development_steps"] == 3 and info["steps"] == steps and info["settled"] == settled
+    assert np.allclose(np.diff(times), [0.2] * 2 + [0.05] * steps)
+    assert np.allclose(ns.state.vec.FV().NumPy(), np.mean(states[-4:], axis=0), rtol=0, atol=1e-12)
+    assert len(remaining) == len(answers) - (steps - 6) // 4 - 1
+
+
+def test_a_flow_that_does_not_settle_stops_at_max_steps_and_says_so():
+    """A tolerance no window meets: the first phase runs to max_steps and reports settled = 0."""
+    sc, meshed = _catheter()
+    with ng.TaskManager():
+        d = solve_flow(meshed.mesh, sc, meshed, 17.0, settings=replace(QUICK_MEAN, settle_tolerance=1e-12, max_steps=6)).diagnostics
+    assert d["steps"] == 5 and d["settled"] == 0.0 and d["probe_window_change"] > 1e-12
 
 
 def test_velocity_is_divergence_free_and_zero_outside_the_fluid():

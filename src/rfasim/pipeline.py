@@ -149,10 +149,14 @@ def irrigation_phases(scenario: Scenario) -> list[float]:
 
 def flow_settings(scenario: Scenario, later_phase: bool) -> FlowSolverSettings:
     """The flow solver settings of the scenario's [flow] section; a later irrigation phase starts
-    from the previous phase's mean and runs the shorter ``phase_steps`` window."""
+    from the previous phase's mean, without development steps, and runs the shorter ``phase_steps`` window."""
     f = scenario.flow
-    steps, average = (f.phase_steps, f.phase_average_steps) if later_phase else (f.steps, f.average_steps)
+    steps, average, most = ((f.phase_steps, f.phase_average_steps, f.phase_max_steps) if later_phase
+                            else (f.steps, f.average_steps, f.max_steps))
     return FlowSolverSettings(mode=f.solver, time_step_s=f.time_step_s, steps=steps, average_steps=average,
+                              development_steps=0 if later_phase else f.development_steps,
+                              development_time_step_s=f.development_time_step_s,
+                              settle_tolerance=f.settle_tolerance or None, max_steps=most,
                               transient_solver=f.linear_solver_for(scenario.mesh.wall_layer_count),
                               transient_block_fallback=f.linear_solver == "auto",
                               viscous_length=f.viscous_stabilisation_length,

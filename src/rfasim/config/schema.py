@@ -272,12 +272,30 @@ class FlowConfig(Section):
     average_steps: int = option(20, "the last this many steps are averaged")
     phase_steps: int = option(12, "transient steps of a later phase, started from the previous phase's mean (docs/flow.md)")
     phase_average_steps: int = option(6, "the last this many of them are averaged")
+    development_steps: int = option(
+        20, "steps of development_time_step_s before the first phase's steps: the flow develops from the uniform start "
+        "in fewer, larger steps, and the steps of time_step_s that follow finish it and give its mean (20 g / 60°: V within "
+        "0.1 % of the 640 ms run's, against −6 % with the fixed window alone; docs/flow.md, 'A settled window')",
+        source="choose (docs/flow.md, 'A settled window')")
+    development_time_step_s: float = quantity(8e-3, "s", "choose (docs/flow.md, 'A settled window')",
+                                              "time step of the development steps", gt=0)
+    settle_tolerance: float = quantity(
+        0.01, "1", "choose (docs/flow.md, 'A settled window')",
+        "a phase's window moves on by average_steps (phase_average_steps) steps until the flow probes' window change "
+        "(summary.json's probe_window_change: the largest change of a probe's mean between the halves of the window, "
+        "relative to the inflow speed) is at most this, within max_steps (phase_max_steps) steps; 0: the windows are fixed", ge=0)
+    max_steps: int = option(320, "the most steps of time_step_s of the first phase with settle_tolerance")
+    phase_max_steps: int = option(48, "the most steps of a later phase with settle_tolerance")
 
     @model_validator(mode="after")
     def _windows(self) -> "FlowConfig":
         for steps, average in ((self.steps, self.average_steps), (self.phase_steps, self.phase_average_steps)):
             if not 1 <= average <= steps:
                 raise ValueError("flow.average_steps (phase_average_steps) must lie between 1 and steps (phase_steps)")
+        if self.development_steps < 0:
+            raise ValueError("flow.development_steps must not be negative")
+        if self.max_steps < self.steps or self.phase_max_steps < self.phase_steps:
+            raise ValueError("flow.max_steps (phase_max_steps) must be at least steps (phase_steps)")
         return self
 
     def linear_solver_for(self, wall_layers: int) -> str:

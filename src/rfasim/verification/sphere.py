@@ -159,8 +159,9 @@ class SphereFlow:
 
 
 def sphere_flow(mesh: ng.Mesh, scenario: Scenario, settings: FlowSolverSettings) -> SphereFlow:
-    """The time-mean flow of the scenario's window (``settings.mode = "transient_mean"``) from
-    the uniform stream, with the pipeline's linear solver (SuperLU reused as GMRes
+    """The time-mean flow of the scenario's fixed window (``settings.mode = "transient_mean"``:
+    ``steps``, the last ``average_steps`` averaged; the pipeline's development steps and settling
+    rule need the catheter's flow probes and are not used here) from the uniform stream, with the pipeline's linear solver (SuperLU reused as GMRes
     preconditioner), then its divergence-free velocity (settings.projection_order: RT0 or BDM1)
     with the inflow face's flux prescribed."""
     f = scenario.flow

@@ -191,8 +191,13 @@ class IrrigationFlow:
                         f"the transient flow diverged at t = {1e3 * t:.0f} ms: the probe {name} reads {value:.3g} m/s, more "
                         f"than {settings.divergence_speed_factor:g} × the inflow speed (docs/flow.md, 'Backflow at the outflow')")
 
+            def settled() -> bool:
+                return probes.window_change(settings.average_steps, self.inflow_speed) <= settings.settle_tolerance
+
             info = ns.transient(settings.time_step_s, settings.steps, initial=guess, average_steps=settings.average_steps,
-                                linear=self._transient_linear_solver(settings), on_step=record)
+                                linear=self._transient_linear_solver(settings), on_step=record,
+                                development=(settings.development_time_step_s, settings.development_steps),
+                                settled=None if settings.settle_tolerance is None else settled, max_steps=settings.max_steps)
             info["converged"] = 1.0  # a mean over a window, not an iteration (see mean_window_change)
             halves = ns.halves
         else:

@@ -179,11 +179,16 @@ class StabilisedNavierStokes:
                 **_counts(linear, iteration)}
 
     def transient(self, dt: float, steps: int, initial: ng.GridFunction | None = None, on_step=None,
-                  average_steps: int = 0, linear: ReusedFactorization | None | str = "settings") -> dict[str, float]:
+                  average_steps: int = 0, linear: ReusedFactorization | None | str = "settings",
+                  development: tuple[float, int] | None = None, settled=None, max_steps: int | None = None) -> dict[str, float]:
         """Implicit Euler with the convecting velocity lagged by one step (linearly implicit).
 
+        ``development = (dt_dev, n)``: first n steps of dt_dev (not averaged), then ``steps`` of dt.
         ``average_steps > 0``: afterwards :attr:`state` holds the mean of the last that many
-        steps (and :attr:`halves` the means of the first and second half of that window)."""
+        steps (and :attr:`halves` the means of the first and second half of that window).
+        ``settled``: a callable asked at the end of the window; while it answers False the run goes
+        on by another ``average_steps`` steps of dt, the window moving to the latest of them, up to
+        ``max_steps`` steps of dt in all."""
         if linear == "settings":
             linear = self._linear_solver()
         if initial is not None:
@@ -195,24 +200,43 @@ class StabilisedNavierStokes:
             v[:] = 0.0
         change = math.nan
         before = _counts(linear, 0)
-        for step in range(1, steps + 1):
-            new = self._step(1.0 / dt, linear)
+        development_dt, development_steps = development or (dt, 0)
+        end = steps  # the last step of dt of the current window
+        limit = max(steps, max_steps or steps)
+        t = 0.0
+        step = 0
+        window_settled = False
+        for count in range(1, development_steps + limit + 1):
+            step_dt = development_dt if count <= development_steps else dt
+            new = self._step(1.0 / step_dt, linear)
+            t += step_dt
             change = self._velocity_change(new, self.state.vec)
             self.state.vec.data = new
             if not np.isfinite(change):
                 raise FloatingPointError("flow solver produced non-finite values")
-            window = step - (steps - average_steps)  # 1.. average_steps inside the window
+            step = count - development_steps  # steps of dt so far
+            window = step - (end - average_steps)  # 1.. average_steps inside the window
             if window > 0:
                 sums[0 if window <= first_half else 1].data += new
             if self.settings.verbose:
-                counts = _counts(linear, step, before)
-                print(f"flow step {step} (t = {step * dt * 1e3:.1f} ms): change {change:.2e}, "
+                counts = _counts(linear, count, before)
+                print(f"flow step {count} (t = {t * 1e3:.1f} ms): change {change:.2e}, "
                       f"{counts['factorizations']} factorisations, {counts['krylov_iterations']} GMRes its, "
                       f"assembly {self.timings['assembly_s']:.1f} s, solves {self.timings['linear_solve_s']:.1f} s",
                       flush=True)
             if on_step is not None:
-                on_step(step * dt, self.state)
-        info = {"steps": steps, "final_change": change, **_counts(linear, steps, before)}
+                on_step(t, self.state)
+            if step == end:
+                window_settled = settled is None or average_steps == 0 or bool(settled())
+                if window_settled or end + average_steps > limit:
+                    break
+                end += average_steps
+                for v in sums:
+                    v[:] = 0.0
+        info = {"steps": step, "development_steps": development_steps, "final_change": change,
+                **_counts(linear, development_steps + step, before)}
+        if settled is not None and average_steps > 0:
+            info["settled"] = float(window_settled)
         if average_steps > 0:
             self.halves = []
             for v, count in zip(sums, (first_half, average_steps - first_half)):

@@ -34,8 +34,16 @@ class FlowSolverSettings:
     #: transient_mean (docs/flow.md, "Steady or transient"): Δt = 2 ms, 80 ms in all, the last
     #: 40 ms averaged: 12 % (L2, 5 mm around the tip) from the Δt = 1 ms mean over 60–120 ms
     time_step_s: float = 2e-3
-    steps: int = 40  # steps in all (development + averaging window)
+    steps: int = 40  # steps of time_step_s (after any development steps), the window the last of them
     average_steps: int = 20  # the last this many steps are averaged
+    #: transient_mean: this many steps of ``development_time_step_s`` before the ``steps``
+    development_steps: int = 0
+    development_time_step_s: float = 8e-3
+    #: transient_mean: move the window on by ``average_steps`` steps until the flow probes'
+    #: window change (FlowProbes.window_change, relative to the inflow speed) is at most this,
+    #: within ``max_steps`` steps in all (None: the window is fixed)
+    settle_tolerance: float | None = None
+    max_steps: int | None = None
     #: transient_mean: GMRes preconditioned by the factorisation of an earlier step (refreshed by
     #: a rent-or-buy rule, and when GMRes needs more than this many iterations; 0: factorise
     #: every step). 50: the first step after the jets switch off (0 mL/min) needs ~30 from a zero
