@@ -95,6 +95,7 @@ def test_time_step_levels_reuse_the_configuration_without_changing_the_result():
     assert (default.depth_mm, default.width_mm, default.volume_mm3) == pytest.approx(
         (plain["depth_mm"], plain["width_mm"], plain["volume_mm3"]), rel=1e-6)
     assert coarse.volume_mm3 != default.volume_mm3
+    assert default.flow_steps == 0 and default.flow_settled != default.flow_settled  # still blood: no flow phase (NaN)
 
 
 def test_protocol_steps_by_hand():

@@ -567,7 +567,8 @@ def _convergence_checks(levels_of, factors: tuple[float, ...], study: str, descr
         scenario = build_scenario(overrides={"placement": {"contact_force_g": force, "angle_deg": angle}})
         levels = levels_of(scenario, factors, on_level=lambda level, case=(force, angle): print(
             f"  {study}, {case[0]:g} g / {case[1]:g}°, × {level.factor:g}: D / W / V {level.depth_mm:.4f} / "
-            f"{level.width_mm:.4f} / {level.volume_mm3:.3f}, {level.elements} elements, {level.wall_time_s:.0f} s", flush=True))
+            f"{level.width_mm:.4f} / {level.volume_mm3:.3f}, {level.elements} elements, {level.wall_time_s:.0f} s, "
+            f"first flow phase {level.flow_steps} steps (settled: {level.flow_settled:g})", flush=True))
         section = f"{study}, {force:g} g / {angle:g}°, {describe(scenario, levels)}"
         for quantity in LESION_QUANTITIES:
             values = [getattr(level, quantity) for level in levels]

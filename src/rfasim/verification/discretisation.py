@@ -42,12 +42,18 @@ class Level:
     volume_mm3: float
     wall_time_s: float  # the level's stages that were rerun [s]
     elements: int
+    #: the first irrigation phase's steps of flow.time_step_s and whether its window settled
+    #: (summary.json's flow_phases; 0 and NaN without flow)
+    flow_steps: int = 0
+    flow_settled: float = float("nan")
 
 
 def _level(factor: float, run, start: float, on_level: Callable[[Level], None] | None = None) -> Level:
     """The :class:`Level` of ``run``, timed from ``start`` (perf_counter), handed to ``on_level`` if given."""
     damage = run.lesion.damage.to_mm()
-    level = Level(factor, *(damage[name] for name in LESION_QUANTITIES), time.perf_counter() - start, run.mesh.ne)
+    flow = next(iter(run.flow.values())).diagnostics if run.flow else {}
+    level = Level(factor, *(damage[name] for name in LESION_QUANTITIES), time.perf_counter() - start, run.mesh.ne,
+                  int(flow.get("steps", 0)), float(flow.get("settled", float("nan"))))
     if on_level is not None:
         on_level(level)
     return level
