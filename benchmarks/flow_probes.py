@@ -81,7 +81,8 @@ def main() -> None:
     defaults = build_scenario().flow
     case = case_of(force, angle, 1, args.resolution)
     data = json.loads(case.scenario_json)
-    data["flow"] |= {"steps": args.steps, "average_steps": args.steps // 2} | ({"outflow": args.outflow} if args.outflow else {})
+    data["flow"] = data.get("flow", {}) | {"steps": args.steps, "average_steps": args.steps // 2, "max_steps": args.steps,
+                                          "development_steps": 0, "settle_tolerance": 0.0} | ({"outflow": args.outflow} if args.outflow else {})
     scenario = build_scenario(data)
     ng.SetNumThreads(args.threads)
     started = time.perf_counter()

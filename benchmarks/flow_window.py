@@ -1,11 +1,13 @@
 """The time-mean flow's averaging window and the lesion, beside the mesh's own noise (issue 16).
 
     python benchmarks/flow_window.py --out results/flow-window --windows 1 2 --cases 10/0 19.99/60 20.01/60
-    python benchmarks/flow_window.py --out results/flow-window --windows 4 --cases 20.01/60
+    python benchmarks/flow_window.py --out results/flow-window --windows 0 4 8 --cases 20.01/60
 
-Every case (FORCE/ANGLE, g and degrees) is run with the [flow] windows of the defaults (``steps``,
-``average_steps``, ``phase_steps``, ``phase_average_steps``) multiplied by each of ``--windows``,
-the time step unchanged: window 2 averages the first phase over 80–160 ms instead of 40–80 ms.
+Every case (FORCE/ANGLE, g and degrees) is run with fixed [flow] windows from the uniform start:
+the defaults' ``steps``, ``average_steps``, ``phase_steps``, ``phase_average_steps`` multiplied by
+each of ``--windows``, the time step unchanged, no development steps and no settling rule (window
+1 averages the first phase over 40–80 ms, window 2 over 80–160 ms); window 0 is the scenario's
+own [flow] (development steps, then the window that moves on until it is settled).
 A force moved by 0.01 g changes the indentation by ~0.03 % and V, by the study's force effect
 (~7 mm³ per g at 60°), by ~0.03 %, but gives netgen another mesh of the preset, so two such cases at one window
 show the spread between meshes, and one case across windows shows what the window alone does.
@@ -41,16 +43,26 @@ def parse_case(text: str) -> tuple[float, float]:
     return float(force), float(angle)
 
 
-def flow_table(window: int) -> dict[str, int]:
-    """The [flow] table with every default window length multiplied by ``window``."""
+def flow_table(window: int) -> dict[str, int | float]:
+    """The [flow] table of fixed windows, every default window length multiplied by ``window``
+    (0: none, the scenario's defaults)."""
+    if window == 0:
+        return {}
     flow = build_scenario().flow
-    return {name: window * getattr(flow, name) for name in WINDOW_FIELDS}
+    lengths = {name: window * getattr(flow, name) for name in WINDOW_FIELDS}
+    return lengths | {"development_steps": 0, "settle_tolerance": 0.0, "max_steps": lengths["steps"],
+                      "phase_max_steps": lengths["phase_steps"]}
 
 
 def case_of(force: float, angle: float, window: int, resolution: str | None):
     """The study case for one force, angle and window (the same JSON, so the same key, as a study file would give)."""
-    data = {"study": {"forces_g": [force], "angles_deg": [angle]}, "base": {"flow": flow_table(window)}}
+    table = flow_table(window)
+    data = {"study": {"forces_g": [force], "angles_deg": [angle]}} | ({"base": {"flow": table}} if table else {})
     return study_from_data(data, resolution).cases[0]
+
+
+def window_label(window: int) -> str:
+    return "settled" if window == 0 else f"×{window}"
 
 
 def identity(run: dict) -> tuple[float, float, int]:
@@ -77,11 +89,11 @@ def temperature_panels(runs: list[dict], out: Path) -> Path | None:
     smallest = min((run["window"] for run in runs), default=1)
     for angle in sorted({run["angle_deg"] for run in runs}):
         meshes = sorted((r for r in runs if r["angle_deg"] == angle and r["window"] == smallest), key=lambda r: r["force_g"])
-        pairs += [(a, b, f"{b['force_g']:g} g − {a['force_g']:g} g (two meshes), {angle:g}°, window ×{smallest}")
+        pairs += [(a, b, f"{b['force_g']:g} g − {a['force_g']:g} g (two meshes), {angle:g}°, window {window_label(smallest)}")
                   for a, b in zip(meshes, meshes[1:]) if b["force_g"] - a["force_g"] <= MESH_PAIR_FORCE_STEP * a["force_g"]]
     for force, angle in sorted({(r["force_g"], r["angle_deg"]) for r in runs}):
         same = sorted((r for r in runs if (r["force_g"], r["angle_deg"]) == (force, angle)), key=lambda r: r["window"])
-        pairs += [(a, b, f"window ×{b['window']} − ×{a['window']}, {force:g} g / {angle:g}°") for a, b in zip(same, same[1:])]
+        pairs += [(a, b, f"window {window_label(b['window'])} − {window_label(a['window'])}, {force:g} g / {angle:g}°") for a, b in zip(same, same[1:])]
     if not pairs:
         return None
     columns = min(3, len(pairs))
@@ -115,7 +127,7 @@ def markdown(runs: list[dict]) -> str:
         base = next((r for r in runs if identity(r) == (run["force_g"], run["angle_deg"], 1)), None)
         change = f"{100 * (s['volume_mm3'] / base['summary']['volume_mm3'] - 1):+.1f} %" if base and base is not run else "—"
         flow = next(stage["wall_time_s"] for stage in s["stages"] if stage["stage"] == "flow")
-        lines.append(f"| {run['force_g']:g} g / {run['angle_deg']:g}° | {s['mesh_elements']} | ×{run['window']} | {s['depth_mm']:.3f} | "
+        lines.append(f"| {run['force_g']:g} g / {run['angle_deg']:g}° | {s['mesh_elements']} | {window_label(run['window'])} | {s['depth_mm']:.3f} | "
                      f"{s['width_mm']:.3f} | {s['volume_mm3']:.1f} | {s['isotherm50_volume_mm3']:.1f} | {change} | {flow:.0f} |")
     return "\n".join(lines)
 
@@ -138,7 +150,7 @@ def main() -> None:
     runs = []
     for (force, angle, window, case), result in zip(wanted, results):
         if result["status"] != "ok":
-            raise SystemExit(f"{force:g} g / {angle:g}°, window ×{window}: {result['error']}")
+            raise SystemExit(f"{force:g} g / {angle:g}°, window {window_label(window)}: {result['error']}")
         runs.append({"force_g": force, "angle_deg": angle, "window": window, "key": case.key, "source": source_fingerprint(), "summary": result["summary"]})
     record = out / "flow_window.json"  # the runs of earlier invocations (other windows or cases, or older code) stay
     if record.is_file():
