@@ -7,6 +7,7 @@ from dataclasses import replace
 import ngsolve as ng
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from rfasim.physics.flow import (
     SCHAEFER_TUREK_2D1,
@@ -148,6 +149,42 @@ def test_the_block_solver_meets_its_tolerance_or_says_it_did_not():
     direct = rescued.solve(form.mat, residual)
     check.data = residual - form.mat * direct
     assert rescued.fallbacks == 1 and np.linalg.norm(check.FV().NumPy()[free]) <= 1e-10 * np.linalg.norm(b)
+
+
+def test_the_velocity_smoother_inverts_a_node_block_diagonal_velocity_block_exactly():
+    """Hand-made free-dof system: 4 nodes × 3 velocity components (rows node by node) with dense,
+    strongly coupled 3 × 3 node blocks in F and nothing else in F; 5 pressure rows with C = I and
+    B = Bᵀ = 0. One symmetric block Gauss–Seidel sweep over the node blocks is then F⁻¹ itself
+    (a sweep over single components is not: the off-diagonals are 0.9 of the diagonal), and the
+    Schur AMG of S = C = I returns r_p, so P⁻¹ r = (F⁻¹ r_u, r_p)."""
+    from scipy.linalg import block_diag
+
+    from rfasim.physics.flow.block_solver import BlockTriangularPreconditioner
+
+    rng = np.random.default_rng(3)
+    blocks = [np.full((3, 3), 0.9) + 0.1 * np.eye(3) + 0.01 * rng.random((3, 3)) for _ in range(4)]
+    F = sp.csr_matrix(block_diag(*blocks))  # noqa: N806
+    zero = sp.csr_matrix((12, 5))
+    velocity, pressure = np.array([0, 1, 2, 3, 4, 5, 9, 10, 11, 12, 13, 14]), np.array([6, 7, 8, 15, 16])
+    preconditioner = BlockTriangularPreconditioner(F, zero, zero.T.tocsr(), sp.identity(5, format="csr"), velocity, pressure, 3)
+    residual = rng.random(17)
+    z = preconditioner(residual)
+    assert np.allclose(z[velocity], np.linalg.solve(F.toarray(), residual[velocity]), rtol=1e-10, atol=0)
+    assert np.allclose(z[pressure], residual[pressure], rtol=1e-12, atol=0)
+
+
+def test_the_block_solver_takes_a_node_s_velocity_components_together():
+    """velocity_dofs has one row per vertex and one column per component (VectorH1 numbers the
+    components in turn); a node with some components held and others free is refused."""
+    from rfasim.physics.flow.block_solver import BlockPreconditionedSolver
+
+    ns = StabilisedNavierStokes(_box(0.5), viscosity=3e-3, dirichlet="wall|inlet")
+    nodes = ns.velocity_dofs()
+    assert nodes.shape == (ns.mesh.nv, 3) and list(nodes[1]) == [1, 1 + ns.mesh.nv, 1 + 2 * ns.mesh.nv]
+    free_node = next(i for i in range(ns.mesh.nv) if ns.freedofs[int(nodes[i, 0])])
+    ns.freedofs[int(nodes[free_node, 1])] = False
+    with pytest.raises(ValueError, match="all free or all fixed"):
+        BlockPreconditionedSolver(ns.freedofs, nodes, tolerance=1e-8, max_iterations=10)
 
 
 def _box(maxh: float = 0.25) -> ng.Mesh:

@@ -11,10 +11,15 @@ Right preconditioner, upper block-triangular (SIMPLE-type; Elman, Silvester & Wa
 
     z_p = S̃⁻¹ r_p,   z_u = F̃⁻¹ (r_u − Bᵀ z_p),   S = C − B diag(F)⁻¹ Bᵀ,
 
-with F̃⁻¹ one symmetric Gauss–Seidel sweep on F and S̃⁻¹ one smoothed-aggregation AMG V-cycle on
-S (pyamg; its coarsest level solved by sparse LU). At the flow's Δt = 2 ms the velocity block
-is dominated by its diagonal (mass, convection, SUPG, LSIC: ν/h² is ~1 % of 1/Δt), so one sweep
-suffices. Both parts are rebuilt from
+with F̃⁻¹ one symmetric block Gauss–Seidel sweep on F, a block being the d velocity components
+of one node (d × d, inverted once per step), and S̃⁻¹ one smoothed-aggregation AMG V-cycle on S
+(pyamg; its coarsest level solved by sparse LU). The node blocks are what the LSIC term
+τ_C (div u)(div v) needs: it couples a node's components, and where |w|/(3h) exceeds 1/Δt
+(τ_C = h|w|/3 in the convective limit) it outweighs the mass term. A sweep over single
+components then leaves FGMRes at 80–100 iterations on the 8 ms development steps of a medium mesh
+(and the step falls back to a factorisation), against 15–20 with the node blocks and 12–14 with
+F solved exactly; at 2 ms the two sweeps need about the same 5–7 (docs/flow.md, "The block
+solver's velocity smoother"). Both parts are rebuilt from
 every step's matrix: an old one preconditions a later step about twice as badly, and the set-up
 costs about as much as two iterations. Flexible GMRes (pyamg.krylov.fgmres) because an AMG
 cycle is not a fixed linear operator; it stops at |b − A x| ≤ tol |b| (Euclidean, from the
@@ -31,7 +36,8 @@ import numpy as np
 import pyamg
 import scipy.sparse as sp
 from pyamg.krylov import fgmres
-from pyamg.relaxation.relaxation import gauss_seidel
+from pyamg.relaxation.relaxation import block_gauss_seidel
+from pyamg.util.utils import get_block_diag
 from scipy.sparse.linalg import LinearOperator
 
 from rfasim.physics.fem import FixedPatternBlocks, free_mask
@@ -51,12 +57,16 @@ class MomentumSolveError(RuntimeError):
 
 class BlockTriangularPreconditioner:
     """P⁻¹ of the module docstring from the blocks F, Bᵀ, B, C (CSR) of the free-dof matrix;
-    ``velocity``: a boolean mask over its rows, True for the velocity's (F's) rows."""
+    ``velocity``, ``pressure``: the positions of F's and C's rows among its rows, F's ordered node
+    by node with the ``components`` of a node in turn."""
 
-    def __init__(self, F: sp.csr_matrix, Bt: sp.csr_matrix, B: sp.csr_matrix, C: sp.csr_matrix, velocity: np.ndarray):  # noqa: N803
-        self.u = np.flatnonzero(velocity)
-        self.p = np.flatnonzero(~velocity)
-        self.F, self.Bt = F, Bt
+    def __init__(self, F: sp.csr_matrix, Bt: sp.csr_matrix, B: sp.csr_matrix, C: sp.csr_matrix,  # noqa: N803
+                 velocity: np.ndarray, pressure: np.ndarray, components: int):
+        self.u, self.p = velocity, pressure
+        self.components = components
+        self.F = F.tobsr(blocksize=(components, components))
+        self.F_block_inverses = get_block_diag(self.F, blocksize=components, inv_flag=True)
+        self.Bt = Bt
         schur = (C - B @ sp.diags(1.0 / F.diagonal()) @ Bt).tocsr()
         smoother = ("gauss_seidel", {"sweep": "symmetric"})
         self.schur = pyamg.smoothed_aggregation_solver(schur, symmetry="nonsymmetric", presmoother=smoother,
@@ -67,15 +77,18 @@ class BlockTriangularPreconditioner:
         z = np.empty_like(residual)
         z_p = self.schur.solve(residual[self.p], x0=np.zeros(len(self.p)), maxiter=1, tol=1e-300)
         z_u = np.zeros(len(self.u))
-        gauss_seidel(self.F, z_u, residual[self.u] - self.Bt @ z_p, iterations=1, sweep="symmetric")
+        block_gauss_seidel(self.F, z_u, residual[self.u] - self.Bt @ z_p, iterations=1, sweep="symmetric",
+                           blocksize=self.components, Dinv=self.F_block_inverses)
         z[self.u], z[self.p] = z_u, z_p
         return z
 
 
 class BlockPreconditionedSolver:
     """Solves each momentum step A x = b on ``freedofs`` by flexible GMRes with a block
-    preconditioner built from that step's A (module docstring); ``velocity_dofs``: a boolean
-    mask over all dofs, True for the velocity components. The interface of
+    preconditioner built from that step's A (module docstring); ``velocity_dofs``: the velocity's
+    dof numbers, one row per node and one column per component
+    (:meth:`rfasim.physics.flow.momentum.StabilisedNavierStokes.velocity_dofs`), a node's
+    components all free or all fixed. The interface of
     :class:`rfasim.physics.fem.ReusedFactorization` (``factorizations`` counts the set-ups).
 
     ``fallback(matrix, freedofs)``: a direct solver (an inverse operator) for a step on which
@@ -87,9 +100,18 @@ class BlockPreconditionedSolver:
         self.freedofs = freedofs
         self.fallback = fallback
         self.fallbacks = 0
-        self.free = np.flatnonzero(free_mask(freedofs))
-        self.velocity = np.asarray(velocity_dofs, dtype=bool)[self.free]
-        u, p = self.free[self.velocity], self.free[~self.velocity]
+        free = free_mask(freedofs)
+        self.free = np.flatnonzero(free)
+        nodes = np.asarray(velocity_dofs)
+        node_free = free[nodes]
+        if np.any(node_free.any(axis=1) != node_free.all(axis=1)):
+            raise ValueError("the block solver needs a node's velocity components all free or all fixed")
+        self.components = nodes.shape[1]
+        u = nodes[node_free.all(axis=1)].ravel()  # node by node
+        is_velocity = np.zeros(len(free), dtype=bool)
+        is_velocity[nodes.ravel()] = True
+        p = np.flatnonzero(free & ~is_velocity)
+        self.velocity, self.pressure = np.searchsorted(self.free, u), np.searchsorted(self.free, p)
         self.blocks = FixedPatternBlocks({"system": (self.free, self.free), "F": (u, u), "Bt": (u, p), "B": (p, u), "C": (p, p)})
         self.tolerance = tolerance
         self.max_iterations = max_iterations
@@ -101,7 +123,8 @@ class BlockPreconditionedSolver:
         a guess (its free dofs; not modified)."""
         blocks = self.blocks(matrix)
         system = blocks.pop("system")
-        preconditioner = BlockTriangularPreconditioner(**blocks, velocity=self.velocity)
+        preconditioner = BlockTriangularPreconditioner(**blocks, velocity=self.velocity, pressure=self.pressure,
+                                                       components=self.components)
         self.factorizations += 1
         n = len(self.free)
         guess = np.zeros(n) if initial is None else initial.FV().NumPy()[self.free].copy()

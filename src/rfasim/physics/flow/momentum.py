@@ -139,10 +139,10 @@ class StabilisedNavierStokes:
         return solution
 
     def velocity_dofs(self) -> np.ndarray:
-        """Mask of the velocity components' dofs in :attr:`space` (the pressure's are the rest)."""
-        mask = np.zeros(self.space.ndof, dtype=bool)
-        mask[: self.space.components[0].ndof] = True  # a product space numbers its components' dofs in turn
-        return mask
+        """The velocity's dofs in :attr:`space`, one row per scalar dof (a vertex at order 1), one
+        column per component (the pressure's dofs are the rest)."""
+        # a product space, and VectorH1 within it, number their components' dofs in turn
+        return np.arange(self.space.components[0].ndof).reshape(self.mesh.dim, -1).T
 
     def fixed_dofs(self) -> np.ndarray:
         """Mask of the dofs held fixed (not in :attr:`freedofs`), built once."""
@@ -275,8 +275,8 @@ def sparse_factorisation(matrix: ng.BaseMatrix, freedofs, method: str) -> ng.Bas
 def transient_linear_solver(freedofs, settings: FlowSolverSettings,
                             velocity_dofs: np.ndarray | None = None) -> ReusedFactorization | BlockPreconditionedSolver | None:
     """The transient momentum steps' solver (``settings.transient_solver``): with "block", FGMRes
-    with a block preconditioner of every step's matrix (``velocity_dofs``: the mask of the
-    velocity dofs; ``transient_block_fallback``: a step it does not converge on is solved with
+    with a block preconditioner of every step's matrix (``velocity_dofs``: the velocity's dofs,
+    one row per node, :meth:`StabilisedNavierStokes.velocity_dofs`; ``transient_block_fallback``: a step it does not converge on is solved with
     the factorisation ``settings.factorization`` of its matrix); else one factorisation (``settings.factorization``) reused as the GMRes
     preconditioner (``transient_krylov_*``, rent-or-buy refresh), or None (a fresh
     factorisation per step) when ``transient_krylov_max_iterations`` is 0."""
