@@ -439,6 +439,36 @@ def test_the_window_moves_on_until_it_is_settled_and_averages_its_last_steps(ans
     assert len(remaining) == len(answers) - (steps - 6) // 4 - 1
 
 
+@pytest.mark.parametrize("misses, development_dts", [(1, [0.1] * 6), (2, [0.1, 0.05, 0.05] + [0.05] * 8), (3, [0.05] * 12)])
+def test_a_development_step_the_block_solver_misses_is_retaken_in_halves(misses, development_dts):
+    """3 development steps of 0.2 s, then 6 of 0.05 s, on the 2D channel with the block solver
+    told to miss its first ``misses`` development solves that may be retaken: a miss at 0.2 s
+    retakes the development left (0.6 s) in steps of 0.1 s, a miss at 0.1 s (here after one
+    step of 0.1 s with two misses) in steps of 0.05 s; at 0.05 s = dt a step is not halved but
+    solved with the solver's fallback, so a third planned miss never happens."""
+    from rfasim.physics.flow.block_solver import BlockPreconditionedSolver, MomentumSolveError
+
+    class Missing(BlockPreconditionedSolver):
+        planned = misses
+        pattern = [True, False, True]  # with two misses: the first 0.1 s step succeeds
+
+        def solve(self, matrix, rhs, initial=None, fallback=True):
+            if not fallback and self.planned > 0 and (misses != 2 or self.pattern.pop(0)):
+                self.planned -= 1
+                raise MomentumSolveError("planned miss")
+            return super().solve(matrix, rhs, initial, fallback)
+
+    _, ns = _channel()
+    solver = Missing(ns.freedofs, ns.velocity_dofs(), tolerance=1e-6, max_iterations=200)
+    times = []
+    with ng.TaskManager():
+        info = ns.transient(0.05, 6, on_step=lambda t, state: times.append(t), average_steps=4, development=(0.2, 3),
+                            linear=solver)
+    assert np.allclose(np.diff([0.0, *times]), development_dts + [0.05] * 6)
+    assert info["development_halvings"] == min(misses, 2) and info["development_steps"] == len(development_dts)
+    assert info["steps"] == 6 and sum(development_dts) == pytest.approx(0.6)
+
+
 def test_a_flow_that_does_not_settle_stops_at_max_steps_and_says_so():
     """A tolerance no window meets: the first phase runs to max_steps and reports settled = 0."""
     sc, meshed = _catheter()

@@ -278,7 +278,9 @@ class FlowConfig(Section):
         "0.1 % of the 640 ms run's, against −6 % with the fixed window alone; docs/flow.md, 'A settled window')",
         source="choose (docs/flow.md, 'A settled window')")
     development_time_step_s: float = quantity(8e-3, "s", "choose (docs/flow.md, 'A settled window')",
-                                              "time step of the development steps", gt=0)
+                                              "time step of the development steps; halved for the rest of the development "
+                                              "(down to time_step_s) where the block solver misses its tolerance on one "
+                                              "(the level above medium; summary.json's development_halvings)", gt=0)
     settle_tolerance: float = quantity(
         0.01, "1", "choose (docs/flow.md, 'A settled window')",
         "a phase's window moves on by average_steps (phase_average_steps) steps until the flow probes' window change "

@@ -118,9 +118,11 @@ class BlockPreconditionedSolver:
         self.factorizations = 0
         self.iterations = 0
 
-    def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector, initial: ng.BaseVector | None = None) -> ng.BaseVector:
+    def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector, initial: ng.BaseVector | None = None,
+              fallback: bool = True) -> ng.BaseVector:
         """x on the free dofs (zero elsewhere) with |b − A x| ≤ tolerance |b| there; ``initial``:
-        a guess (its free dofs; not modified)."""
+        a guess (its free dofs; not modified); ``fallback`` False: a miss raises MomentumSolveError
+        even with a fallback solver (the caller retries otherwise)."""
         blocks = self.blocks(matrix)
         system = blocks.pop("system")
         preconditioner = BlockTriangularPreconditioner(**blocks, velocity=self.velocity, pressure=self.pressure,
@@ -135,7 +137,7 @@ class BlockPreconditionedSolver:
         self.iterations += max(len(residuals) - 1, 0)
         out = rhs.CreateVector()
         missed = status != 0 or not np.all(np.isfinite(solution))
-        if missed and self.fallback is not None:
+        if missed and fallback and self.fallback is not None:
             self.fallbacks += 1
             out.data = self.fallback(matrix, self.freedofs) * rhs
             return out

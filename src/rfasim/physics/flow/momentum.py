@@ -10,7 +10,7 @@ import ngsolve as ng
 import numpy as np
 
 from rfasim.physics.fem import ReusedFactorization, SuperLUInverse, free_mask
-from rfasim.physics.flow.block_solver import BlockPreconditionedSolver
+from rfasim.physics.flow.block_solver import BlockPreconditionedSolver, MomentumSolveError
 from rfasim.physics.flow.settings import FlowSolverSettings
 from rfasim.physics.flow.stabilisation import smallest_height, viscous_length
 from rfasim.physics.flow.vectorised import TetP1Operator
@@ -98,9 +98,11 @@ class StabilisedNavierStokes:
                                    factorise=lambda matrix, free: sparse_factorisation(matrix, free, s.factorization),
                                    guess_norm="euclidean")  # what the flow's tolerances were chosen with (docs/flow.md)
 
-    def _step(self, inv_dt: float, linear: ReusedFactorization | None) -> ng.BaseVector:
+    def _step(self, inv_dt: float, linear: ReusedFactorization | BlockPreconditionedSolver | None,
+              fallback: bool = True) -> ng.BaseVector:
         """The next Oseen / implicit-Euler iterate from :attr:`state` (wind and previous step);
-        the forms are built once and re-assembled with the new wind (same sparsity)."""
+        the forms are built once and re-assembled with the new wind (same sparsity). ``fallback``
+        False: a block solver's miss raises MomentumSolveError instead of factorising."""
         start = time.perf_counter()
         if self._system is None:
             if self.settings.assembly == "vectorised" and self.mesh.dim == 3 and self.order == 1 and self.definedon:
@@ -130,7 +132,8 @@ class StabilisedNavierStokes:
         if linear is None:
             increment = sparse_factorisation(matrix, self.freedofs, self.settings.factorization) * r
         else:  # the previous increment is the Krylov guess (consecutive steps of a smooth transient)
-            increment = linear.solve(matrix, r, initial=self._increment)
+            options = {} if fallback else {"fallback": False}  # only a block solver is told so (transient)
+            increment = linear.solve(matrix, r, initial=self._increment, **options)
         self._increment = increment.CreateVector()
         self._increment.data = increment
         solution.data += self._increment
@@ -183,7 +186,12 @@ class StabilisedNavierStokes:
                   development: tuple[float, int] | None = None, settled=None, max_steps: int | None = None) -> dict[str, float]:
         """Implicit Euler with the convecting velocity lagged by one step (linearly implicit).
 
-        ``development = (dt_dev, n)``: first n steps of dt_dev (not averaged), then ``steps`` of dt.
+        ``development = (dt_dev, n)``: first the time n·dt_dev in steps of dt_dev (not averaged),
+        then ``steps`` of dt. A development step on which the block solver misses its tolerance is
+        taken again, it and the rest of the development in steps of half the size, as long as
+        half is at least dt (no factorisation for a step whose size only serves to get there
+        quickly; info's ``development_halvings``); a step of dt, or of less than 2·dt, falls back
+        as the solver is set to.
         ``average_steps > 0``: afterwards :attr:`state` holds the mean of the last that many
         steps (and :attr:`halves` the means of the first and second half of that window).
         ``settled``: a callable asked at the end of the window; while it answers False the run goes
@@ -200,32 +208,48 @@ class StabilisedNavierStokes:
             v[:] = 0.0
         change = math.nan
         before = _counts(linear, 0)
-        development_dt, development_steps = development or (dt, 0)
-        end = steps  # the last step of dt of the current window
-        limit = max(steps, max_steps or steps)
-        t = 0.0
-        step = 0
-        window_settled = False
-        for count in range(1, development_steps + limit + 1):
-            step_dt = development_dt if count <= development_steps else dt
-            new = self._step(1.0 / step_dt, linear)
+        t, count = 0.0, 0
+
+        def advance(step_dt: float, fallback: bool = True) -> ng.BaseVector:
+            nonlocal t, count, change
+            new = self._step(1.0 / step_dt, linear, fallback)
+            count += 1
             t += step_dt
             change = self._velocity_change(new, self.state.vec)
             self.state.vec.data = new
             if not np.isfinite(change):
                 raise FloatingPointError("flow solver produced non-finite values")
-            step = count - development_steps  # steps of dt so far
-            window = step - (end - average_steps)  # 1.. average_steps inside the window
-            if window > 0:
-                sums[0 if window <= first_half else 1].data += new
             if self.settings.verbose:
                 counts = _counts(linear, count, before)
-                print(f"flow step {count} (t = {t * 1e3:.1f} ms): change {change:.2e}, "
-                      f"{counts['factorizations']} factorisations, {counts['krylov_iterations']} GMRes its, "
+                print(f"flow step {count} (t = {t * 1e3:.1f} ms, Δt {step_dt * 1e3:g} ms): change {change:.2e}, "
+                      f"{counts['factorizations']} set-ups or factorisations, {counts['krylov_iterations']} GMRes its, "
                       f"assembly {self.timings['assembly_s']:.1f} s, solves {self.timings['linear_solve_s']:.1f} s",
                       flush=True)
             if on_step is not None:
                 on_step(t, self.state)
+            return new
+
+        development_dt, left = development or (dt, 0)
+        halvings = 0
+        while left > 0:
+            halvable = isinstance(linear, BlockPreconditionedSolver) and development_dt / 2 >= dt
+            try:
+                advance(development_dt, fallback=not halvable)
+            except MomentumSolveError:
+                if not halvable:
+                    raise
+                development_dt, left, halvings = development_dt / 2, 2 * left, halvings + 1
+                continue
+            left -= 1
+        development_steps = count
+        end = steps  # the last step of dt of the current window
+        limit = max(steps, max_steps or steps)
+        window_settled = False
+        for step in range(1, limit + 1):
+            new = advance(dt)
+            window = step - (end - average_steps)  # 1.. average_steps inside the window
+            if window > 0:
+                sums[0 if window <= first_half else 1].data += new
             if step == end:
                 window_settled = settled is None or average_steps == 0 or bool(settled())
                 if window_settled or end + average_steps > limit:
@@ -233,15 +257,15 @@ class StabilisedNavierStokes:
                 end += average_steps
                 for v in sums:
                     v[:] = 0.0
-        info = {"steps": step, "development_steps": development_steps, "final_change": change,
-                **_counts(linear, development_steps + step, before)}
+        info = {"steps": count - development_steps, "development_steps": development_steps,
+                "development_halvings": halvings, "final_change": change, **_counts(linear, count, before)}
         if settled is not None and average_steps > 0:
             info["settled"] = float(window_settled)
         if average_steps > 0:
             self.halves = []
-            for v, count in zip(sums, (first_half, average_steps - first_half)):
+            for v, n in zip(sums, (first_half, average_steps - first_half)):
                 half = ng.GridFunction(self.space)
-                half.vec.data = (1.0 / max(count, 1)) * v
+                half.vec.data = (1.0 / max(n, 1)) * v
                 self.halves.append(half)
             self.state.vec.data = (1.0 / average_steps) * (sums[0] + sums[1])
             info["average_steps"] = average_steps
