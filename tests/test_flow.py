@@ -361,27 +361,60 @@ def test_bdm1_keeps_a_shear_flow_at_its_wall_and_rt0_slips():
     assert results[0][0] > 1e-2 and results[0][1] > 1e-2
 
 
-def test_a_hybrid_projection_that_loses_mass_is_redone_mixed(monkeypatch):
-    """Where the hybrid field leaves an element with a net outflux (as a curved element inverted
-    at its face points makes it: docs/flow.md), the projection is the saddle point's, and stays
-    so for the later calls."""
-    mesh, fluxes, velocity = _box_projection_problem()
-    mixed = divergence_free_projection(mesh, velocity, fluxes, "wall", definedon="blood", method="mixed")
-    projection = DivergenceFreeProjection(mesh, "wall", definedon="blood", method="hybrid")
+def _leaking(projection: DivergenceFreeProjection, fluxes: dict[int, float], factor: float):
+    """``projection``'s hybrid solve, with the largest face flux not prescribed then multiplied by
+    ``factor``: the defect a curved element inverted at its face points leaves (docs/flow.md)."""
     solve = projection._hybrid
 
     def leaking(velocity, normal_flux_dofs, prescribed, refactor, projected, base):
         assembled = solve(velocity, normal_flux_dofs, prescribed, refactor, projected, base)
         values = np.abs(projected.vec.FV().NumPy())
         values[list(fluxes)] = 0
-        projected.vec[int(np.argmax(values))] *= 1 + 1e-6  # the largest flux not prescribed
+        projected.vec[int(np.argmax(values))] *= factor
         return assembled
 
-    monkeypatch.setattr(projection, "_hybrid", leaking)
+    return leaking
+
+
+def test_a_hybrid_projection_that_loses_much_mass_is_redone_mixed(monkeypatch):
+    """Where the hybrid field leaves an element with a net outflux beyond REPAIRABLE_DEFECT, the
+    projection is the saddle point's, and stays so for the later calls."""
+    mesh, fluxes, velocity = _box_projection_problem()
+    mixed = divergence_free_projection(mesh, velocity, fluxes, "wall", definedon="blood", method="mixed")
+    projection = DivergenceFreeProjection(mesh, "wall", definedon="blood", method="hybrid")
+    monkeypatch.setattr(projection, "_hybrid", _leaking(projection, fluxes, 1 + 1e-2))
     for _ in range(2):
         field = projection(velocity, fluxes)
-        assert projection.fallback and projection.method == "mixed"
+        assert projection.fallback and projection.method == "mixed" and projection.repairs == 0
         assert np.linalg.norm(field.vec.FV().NumPy() - mixed.vec.FV().NumPy()) < 1e-12 * np.linalg.norm(mixed.vec.FV().NumPy())
+
+
+@pytest.mark.parametrize("order", [0, 1])
+def test_a_small_hybrid_defect_is_repaired(monkeypatch, order):
+    """A defect below REPAIRABLE_DEFECT (a face flux 1e-7 too large) is removed by the least
+    face-flux correction: every element conserves mass to round-off again, the prescribed face
+    fluxes and the walls are untouched, the field differs from the saddle point's by about the
+    defect, and the projection stays hybrid for the later calls."""
+    mesh, fluxes, velocity = _box_projection_problem()
+    mixed = divergence_free_projection(mesh, velocity, fluxes, "wall", definedon="blood", method="mixed", order=order)
+    projection = DivergenceFreeProjection(mesh, "wall", definedon="blood", method="hybrid", order=order)
+    monkeypatch.setattr(projection, "_hybrid", _leaking(projection, fluxes, 1 + 1e-7))
+    n = ng.specialcf.normal(3)
+    prescribed = ng.GridFunction(ng.HDiv(mesh, order=0, RT=True, definedon="blood"))
+    for dof, value in fluxes.items():
+        prescribed.vec[dof] = value
+    inflow = -ng.Integrate(prescribed * n, mesh, definedon=mesh.Boundaries("inlet"))
+    for calls in (1, 2):
+        timings = {}
+        field = projection(velocity, fluxes, timings)
+        assert projection.method == "hybrid" and not projection.fallback and projection.repairs == calls
+        assert timings["projection_repairs"] == calls and timings["projection_fallback_to_mixed"] == 0.0
+        net = ng.Integrate(ng.div(field), mesh, element_wise=True).NumPy()
+        assert np.abs(net).max() < 1e-13 * inflow
+        assert abs(ng.Integrate(field * n, mesh, definedon=mesh.Boundaries("wall"))) < 1e-12 * inflow  # the hybrid field's round-off: 1e-13
+        assert ng.Integrate(field * n, mesh, definedon=mesh.Boundaries("outlet")) == pytest.approx(inflow, rel=1e-12)
+        difference = np.linalg.norm(field.vec.FV().NumPy() - mixed.vec.FV().NumPy()) / np.linalg.norm(mixed.vec.FV().NumPy())
+        assert 1e-10 < difference < 1e-5
 
 
 def _channel(settings: FlowSolverSettings = FlowSolverSettings()) -> tuple[ng.Mesh, StabilisedNavierStokes]:

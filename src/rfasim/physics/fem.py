@@ -35,13 +35,17 @@ def entry_positions(matrix: ng.SparseMatrixd, rows: np.ndarray, columns: np.ndar
     return positions
 
 
-def free_block(matrix: ng.SparseMatrixd, free: np.ndarray):
-    """``matrix`` restricted to the rows and columns ``free`` (indices), as a SciPy CSR matrix."""
+def scipy_matrix(matrix: ng.SparseMatrixd):
+    """An NGSolve sparse matrix as a SciPy CSR matrix (a copy)."""
     from scipy.sparse import csr_matrix
 
     values, columns, pointers = matrix.CSR()
-    full = csr_matrix((np.asarray(values), np.asarray(columns), np.asarray(pointers)), shape=(matrix.height, matrix.width))
-    return full[free][:, free].tocsr()
+    return csr_matrix((np.array(values), np.array(columns), np.array(pointers)), shape=(matrix.height, matrix.width))
+
+
+def free_block(matrix: ng.SparseMatrixd, free: np.ndarray):
+    """``matrix`` restricted to the rows and columns ``free`` (indices), as a SciPy CSR matrix."""
+    return scipy_matrix(matrix)[free][:, free].tocsr()
 
 
 def _same_pattern(pattern: tuple[np.ndarray, np.ndarray] | None, pointers: np.ndarray, columns: np.ndarray) -> bool:

@@ -232,8 +232,8 @@ def flow_summary(run: RunResult) -> dict:
     if not run.flow:
         return {"blood_flow": "still blood (flow.model = still)"}
     first = next(iter(run.flow.values()))
-    keep = ("irrigation_flux_ml_min", "mass_imbalance", "projection_fallback_to_mixed", "converged", "probe_window_change",
-            "steps", "development_steps", "development_halvings", "settled", "wall_time_s")
+    keep = ("irrigation_flux_ml_min", "mass_imbalance", "projection_fallback_to_mixed", "projection_repairs", "converged",
+            "probe_window_change", "steps", "development_steps", "development_halvings", "settled", "wall_time_s")
     return {
         "blood_flow": "Navier–Stokes, one field per irrigation phase",
         "irrigation_flux_ml_min": first.diagnostics["irrigation_flux_ml_min"],

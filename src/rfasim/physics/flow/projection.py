@@ -8,12 +8,20 @@ import time
 
 import ngsolve as ng
 import numpy as np
+import pyamg
 
+from rfasim.physics.fem import free_mask, scipy_matrix
 from rfasim.physics.flow.settings import FLUID
 
 #: largest element net outflux, relative to the total prescribed flux, that the hybrid solve may
-#: leave (round-off: ~1e-16; the defect it guards against: ~1e-5, docs/flow.md)
+#: leave (round-off: ~1e-16; the defect it guards against: 1e-7 to 1e-1, docs/flow.md)
 CONSERVATION_TOLERANCE = 1e-10
+#: largest element net outflux, relative to the total prescribed flux, that the least face-flux
+#: correction repairs; above it the projection is redone as the saddle point. A repair changes
+#: the field by about this much, far below the momentum steps' own tolerance (1e-3, docs/flow.md)
+REPAIRABLE_DEFECT = 1e-6
+#: relative residual of the repair's CG solve (its defect falls from ≤ REPAIRABLE_DEFECT to ~1e-16)
+REPAIR_TOLERANCE = 1e-10
 
 
 class DivergenceFreeProjection:
@@ -25,11 +33,13 @@ class DivergenceFreeProjection:
     ``method="mixed"``: the RT0/P0 saddle point, UMFPACK. ``"hybrid"`` (same solution): broken RT0
     and P0 per element, normal continuity by a face multiplier (the pressure trace λ); the
     element unknowns are condensed and the face system, symmetric and definite, is factorised
-    by sparse Cholesky, about 20× faster (docs/flow.md). Its result is checked: where a curved
-    element inverted at face integration points breaks its conservation, the projection is the
-    saddle point's from then on (``fallback``). The matrix and its factorisation depend
-    only on which faces carry a prescribed flux, so they are built once and reused by every
-    projection with the same prescribed faces (the irrigation phases).
+    by sparse Cholesky, about 20× faster (docs/flow.md). Its result is checked: a curved
+    element inverted at face integration points breaks its conservation. A small defect (every
+    element's net outflux ≤ REPAIRABLE_DEFECT of the total prescribed flux) is repaired by the
+    least face-flux correction (:meth:`_repair`, counted in ``repairs``); a larger one makes the
+    projection the saddle point's from then on (``fallback``). The matrices and factorisations
+    depend only on which faces carry a prescribed flux, so they are built once and reused by
+    every projection with the same prescribed faces (the irrigation phases).
 
     ``order=1`` (BDM1): an RT0 field is a + b x in each element, so its tangential part is about
     the element's mean and at a no-slip wall it slips by about the velocity half an element
@@ -57,7 +67,9 @@ class DivergenceFreeProjection:
         self._face_dofs_of: tuple[frozenset[int] | None, np.ndarray | None] = (None, None)  # (faces, _held_face_dofs)
         self._inverse = None
         self._to_velocity_space = None  # flux_space → velocity_space (built on first use)
-        self.fallback = False  # whether the hybrid solve failed its conservation check
+        self._correction = None  # (free RT0 dofs, their element incidence B, AMG of B Bᵀ) of _repair
+        self.fallback = False  # whether a hybrid solve failed its conservation check beyond repair
+        self.repairs = 0  # hybrid solves whose small defect _repair removed
 
     def __call__(self, velocity: ng.CoefficientFunction, normal_flux_dofs: dict[int, float],
                  timings: dict | None = None) -> ng.GridFunction:
@@ -76,10 +88,17 @@ class DivergenceFreeProjection:
             prescribed = self._prescribed_field(normal_flux_dofs)
             assembled = self._hybrid(target, normal_flux_dofs, prescribed, refactor, projected, base)
             result = self._result(projected, base)
-            if not self._conserving(result, prescribed):
-                # a curved element inverted at face integration points (a sliver at a curved
-                # wall) makes its broken face fluxes disagree with its neighbours': the saddle
-                # point's shared face dofs cannot (docs/flow.md)
+            # a curved element inverted at face integration points (a sliver at a curved wall)
+            # makes its broken face fluxes disagree with its neighbours': the saddle point's
+            # shared face dofs cannot (docs/flow.md)
+            net, total = self._net_outflux(result), self._reference_flux(result, prescribed)
+            defect = np.abs(net).max() / max(total, 1e-300)
+            if CONSERVATION_TOLERANCE < defect <= REPAIRABLE_DEFECT:
+                self._repair(projected, net, normal_flux_dofs, refactor)
+                result = self._result(projected, base)
+                defect = np.abs(self._net_outflux(result)).max() / max(total, 1e-300)
+                self.repairs += 1
+            if defect > CONSERVATION_TOLERANCE:
                 self.method, self.fallback = "mixed", True
                 refactor = True
         if self.method == "mixed":
@@ -90,6 +109,7 @@ class DivergenceFreeProjection:
             timings["projection_assembly_s"] = assembled - start
             timings["projection_solve_s"] = time.perf_counter() - assembled
             timings["projection_fallback_to_mixed"] = float(self.fallback)
+            timings["projection_repairs"] = float(self.repairs)
         return result
 
     def _result(self, projected: ng.GridFunction, base: ng.GridFunction | None) -> ng.GridFunction:
@@ -200,18 +220,48 @@ class DivergenceFreeProjection:
             field.vec[dof] = value
         return field
 
-    def _conserving(self, projected: ng.GridFunction, prescribed: ng.GridFunction) -> bool:
-        """Whether every element's net outflux ∫_T div w is below CONSERVATION_TOLERANCE times
-        the total prescribed flux Σ_F |∫_F w·n| (without prescribed faces: times the largest
-        ∫_∂T |w·n| of an element)."""
+    def _elements(self) -> ng.FESpace:
+        """P0 on ``definedon``: one dof per element."""
+        return ng.L2(self.mesh, order=0, definedon=self.definedon)
+
+    def _net_outflux(self, field: ng.GridFunction) -> np.ndarray:
+        """Each element's net outflux ∫_T div w (by the dofs of :meth:`_elements`)."""
+        elements = self._elements()
+        form = ng.LinearForm(elements)
+        form += ng.div(field) * elements.TestFunction() * ng.dx
+        return form.Assemble().vec.FV().NumPy().copy()
+
+    def _reference_flux(self, field: ng.GridFunction, prescribed: ng.GridFunction) -> float:
+        """The total prescribed flux Σ_F |∫_F w·n| (without prescribed faces: the largest
+        ∫_∂T |w·n| of an element), which the net outfluxes are measured against."""
         n = ng.specialcf.normal(self.mesh.dim)
+        total = ng.Integrate(ng.sqrt((prescribed * n) ** 2), self.mesh, ng.BND)  # its flux is on boundary faces only
+        if total > 0:
+            return float(total)
         region = self.mesh.Materials(self.definedon)
-        total = ng.Integrate(ng.sqrt((prescribed * n) ** 2) * ng.dx(element_boundary=True, definedon=region), self.mesh)
-        if total == 0:
-            total = float(np.max(ng.Integrate(ng.sqrt((projected * n) ** 2) * ng.dx(element_boundary=True, definedon=region),
-                                              self.mesh, element_wise=True).NumPy()))
-        net = ng.Integrate(ng.div(projected) * ng.dx(definedon=region), self.mesh, element_wise=True)
-        return float(np.abs(net.NumPy()).max()) <= CONSERVATION_TOLERANCE * max(total, 1e-300)
+        return float(np.max(ng.Integrate(ng.sqrt((field * n) ** 2) * ng.dx(element_boundary=True, definedon=region),
+                                         self.mesh, element_wise=True).NumPy()))
+
+    def _repair(self, projected: ng.GridFunction, net: np.ndarray, normal_flux_dofs, refactor: bool) -> None:
+        """Add to the RT0 field ``projected`` the correction δ with the least Σ_F δ_F² over the
+        faces that are neither wall nor prescribed such that every element's net outflux ``net``
+        vanishes: B δ = −net, δ = −Bᵀ q, (B Bᵀ) q = net, where B_TF = ∫_T div φ_F (± one
+        constant) is the element–face incidence. B Bᵀ is a graph Laplacian of the elements
+        (definite where the fluid has a free boundary face, the do-nothing outflow): CG with
+        smoothed-aggregation AMG."""
+        if refactor or self._correction is None:
+            elements = self._elements()
+            form = ng.BilinearForm(trialspace=self.flux_space, testspace=elements)
+            form += ng.div(self.flux_space.TrialFunction()) * elements.TestFunction() * ng.dx
+            free = free_mask(self.flux_space.FreeDofs())
+            free[list(normal_flux_dofs)] = False
+            free = np.flatnonzero(free)
+            incidence = scipy_matrix(form.Assemble().mat)[:, free].tocsr()
+            laplacian = (incidence @ incidence.T).tocsr()
+            self._correction = free, incidence, pyamg.smoothed_aggregation_solver(laplacian, symmetry="symmetric")
+        free, incidence, amg = self._correction
+        potential = amg.solve(net, tol=REPAIR_TOLERANCE, accel="cg")
+        projected.vec.FV().NumPy()[free] -= incidence.T @ potential
 
 
 #: the polynomial order of each advecting velocity space (flow.advecting_velocity_space)
