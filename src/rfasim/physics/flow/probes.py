@@ -42,15 +42,18 @@ class FlowProbes:
         fluid = mesh.Materials(FLUID)
         self.names: list[str] = []
         rows = []
-        unit = ng.GridFunction(velocity_space)
+        units = []  # the unit velocity along each component, on the fluid
+        for c in range(len(COMPONENTS)):
+            unit = ng.GridFunction(velocity_space)
+            unit.Set(ng.CF(tuple(float(k == c) for k in range(3))), definedon=fluid)
+            units.append(unit.vec.FV().NumPy().copy())
         for region, indicator in regions.items():
             for c, component in enumerate(COMPONENTS):
                 form = ng.LinearForm(velocity_space)
                 form += indicator * v[c] * ng.dx(definedon=fluid)
                 form.Assemble()
-                unit.Set(ng.CF(tuple(float(k == c) for k in range(3))), definedon=fluid)
                 row = form.vec.FV().NumPy().copy()
-                volume = row @ unit.vec.FV().NumPy()  # |R| by the same quadrature, so that a constant is its own mean
+                volume = row @ units[c]  # |R| by the same quadrature, so that a constant is its own mean
                 if volume <= 0:
                     raise ValueError(f"flow probe region {region!r} holds no fluid")
                 rows.append(row / volume)
