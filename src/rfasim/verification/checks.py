@@ -699,11 +699,11 @@ def sensitivity_study(out: Path) -> list[Check]:
 #: items of the committed report that are known to fail: an open result, not a regression, with
 #: where it is discussed (the report's test requires them to fail, so an entry goes once it passes)
 OPEN_FAILURES: dict[str, str] = {
-    "mesh_convergence": "no GCI of the default mesh exists (rerun 2026-12-24 with the wall layers and the BDM1 velocity): "
-                        "from medium to 0.8 h V grows by 4.5 % (10 g / 0°: 135.8 / 131.0 / 136.9 mm³, not monotone) and "
-                        "1.1 % (20 g / 60°: 232.5 / 235.5 / 238.1 mm³, order 0.46); W moves by +1.5 % and −0.1 %, not "
-                        "monotone; D by at most 0.06 % (observed orders above 9, outside [1, 4]). The converged resolution "
-                        "is not shown (issue 16)",
+    "mesh_convergence": "no GCI of the default mesh exists (rerun 2026-12-25 with the settled flow window and the "
+                        "projection repair, so that 0.8 h runs at 20 g / 60°): from medium to 0.8 h V grows by 3.9 % "
+                        "(10 g / 0°: 129.2 / 131.7 / 136.8 mm³, the increments growing) and moves by −0.3 % (20 g / 60°: "
+                        "243.0 / 250.3 / 249.6 mm³); W +0.8 % and −0.1 %, D within 0.1 %, none monotone. Medium is "
+                        "within 2 % of 0.8 h at 20 g / 60° but not at 10 g / 0° (issue 16)",
     "time_step_convergence": "V's grid-convergence index at the default steps is 3.1 % (10 g / 0°) and 2.9 % (20 g / 60°), "
                              "above 2 %: halving Δt still adds ~1 % to V (observed orders 0.67 and 0.71 against the formal 1); "
                              "D and W are within 1.2 % (rerun 2026-12-19 with the current physics)",
