@@ -4,6 +4,7 @@ correction of its divergence."""
 
 from __future__ import annotations
 
+import functools
 import time
 
 import ngsolve as ng
@@ -91,12 +92,12 @@ class DivergenceFreeProjection:
             # a curved element inverted at face integration points (a sliver at a curved wall)
             # makes its broken face fluxes disagree with its neighbours': the saddle point's
             # shared face dofs cannot (docs/flow.md)
-            net, total = self._net_outflux(result), self._reference_flux(result, prescribed)
-            defect = np.abs(net).max() / max(total, 1e-300)
+            net, total = self._net_outflux(result), max(self._reference_flux(result, prescribed), 1e-300)
+            defect = np.abs(net).max() / total
             if CONSERVATION_TOLERANCE < defect <= REPAIRABLE_DEFECT:
                 self._repair(projected, net, normal_flux_dofs, refactor)
                 result = self._result(projected, base)
-                defect = np.abs(self._net_outflux(result)).max() / max(total, 1e-300)
+                defect = np.abs(self._net_outflux(result)).max() / total
                 self.repairs += 1
             if defect > CONSERVATION_TOLERANCE:
                 self.method, self.fallback = "mixed", True
@@ -220,13 +221,14 @@ class DivergenceFreeProjection:
             field.vec[dof] = value
         return field
 
+    @functools.cached_property
     def _elements(self) -> ng.FESpace:
-        """P0 on ``definedon``: one dof per element."""
+        """P0 on ``definedon``: one dof per element (built on first use, kept for the later checks)."""
         return ng.L2(self.mesh, order=0, definedon=self.definedon)
 
     def _net_outflux(self, field: ng.GridFunction) -> np.ndarray:
         """Each element's net outflux ∫_T div w (by the dofs of :meth:`_elements`)."""
-        elements = self._elements()
+        elements = self._elements
         form = ng.LinearForm(elements)
         form += ng.div(field) * elements.TestFunction() * ng.dx
         return form.Assemble().vec.FV().NumPy().copy()
@@ -250,7 +252,7 @@ class DivergenceFreeProjection:
         (definite where the fluid has a free boundary face, the do-nothing outflow): CG with
         smoothed-aggregation AMG."""
         if refactor or self._correction is None:
-            elements = self._elements()
+            elements = self._elements
             form = ng.BilinearForm(trialspace=self.flux_space, testspace=elements)
             form += ng.div(self.flux_space.TrialFunction()) * elements.TestFunction() * ng.dx
             free = free_mask(self.flux_space.FreeDofs())
