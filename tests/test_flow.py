@@ -502,6 +502,27 @@ def test_a_development_step_the_block_solver_misses_is_retaken_in_halves(misses,
     assert info["steps"] == 6 and sum(development_dts) == pytest.approx(0.6)
 
 
+def test_a_solver_that_cannot_miss_is_never_asked_to_skip_its_fallback():
+    """The factorisation-preconditioned GMRes (``can_miss`` False) takes the development steps as
+    planned and is always allowed its fallback; ``fallback=False`` is for solvers that can miss."""
+    from rfasim.physics.fem import ReusedFactorization
+
+    asked = []
+
+    class Recording(ReusedFactorization):
+        def solve(self, matrix, rhs, initial=None, fallback=True):
+            asked.append(fallback)
+            return super().solve(matrix, rhs, initial, fallback)
+
+    _, ns = _channel()
+    solver = Recording(ns.freedofs, symmetric=False, tolerance=1e-8, max_iterations=30)
+    times = []
+    with ng.TaskManager():
+        info = ns.transient(0.05, 4, on_step=lambda t, state: times.append(t), development=(0.2, 3), linear=solver)
+    assert not solver.can_miss and asked == [True] * 7
+    assert np.allclose(np.diff([0.0, *times]), [0.2] * 3 + [0.05] * 4) and info["development_halvings"] == 0
+
+
 def test_a_flow_that_does_not_settle_stops_at_max_steps_and_says_so():
     """A tolerance no window meets: the first phase runs to max_steps and reports settled = 0."""
     sc, meshed = _catheter()

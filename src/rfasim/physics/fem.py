@@ -233,8 +233,13 @@ class ReusedFactorization:
             return float(np.sqrt(abs(ng.InnerProduct(vector, preconditioned))))
         return float(ng.Norm(preconditioned))
 
-    def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector, initial: ng.BaseVector | None = None) -> ng.BaseVector:
-        """x on the free dofs (zero elsewhere) with A x = b there.
+    #: a system the Krylov solver does not converge on is factorised: ``solve`` never misses
+    can_miss = False
+
+    def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector, initial: ng.BaseVector | None = None,
+              fallback: bool = True) -> ng.BaseVector:
+        """x on the free dofs (zero elsewhere) with A x = b there (``fallback``: the interface of
+        solvers that can miss, rfasim.physics.flow.momentum.MomentumLinearSolver; unused here).
 
         ``initial``: a guess x₀ (e.g. the previous step's solution; only its free dofs are
         used, and it is not modified); the Krylov solver then

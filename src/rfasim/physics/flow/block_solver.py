@@ -95,6 +95,9 @@ class BlockPreconditionedSolver:
     FGMRes misses its tolerance (counted in ``fallbacks``); without one such a step raises
     MomentumSolveError."""
 
+    #: a miss raises MomentumSolveError where no fallback solver is set or ``solve`` is told not to use it
+    can_miss = True
+
     def __init__(self, freedofs, velocity_dofs: np.ndarray, tolerance: float, max_iterations: int,
                  fallback: Callable[[ng.BaseMatrix, object], ng.BaseMatrix] | None = None):
         self.freedofs = freedofs

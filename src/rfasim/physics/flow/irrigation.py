@@ -12,10 +12,8 @@ import numpy as np
 from rfasim.config.schema import Scenario
 from rfasim.geometry import names
 from rfasim.geometry.tissue import boundary_vertices
-from rfasim.physics.fem import ReusedFactorization
-from rfasim.physics.flow.block_solver import BlockPreconditionedSolver
 from rfasim.physics.flow.settings import FLUID, NO_SLIP, FlowField, FlowSolverSettings
-from rfasim.physics.flow.momentum import StabilisedNavierStokes, transient_linear_solver
+from rfasim.physics.flow.momentum import MomentumLinearSolver, StabilisedNavierStokes, transient_linear_solver
 from rfasim.physics.flow.probes import FlowProbes, probe_regions
 from rfasim.physics.flow.projection import DivergenceFreeProjection
 
@@ -128,12 +126,12 @@ class IrrigationFlow:
         held = np.concatenate([self.inflow_vertices, blocked_vertices])
         for dof in np.concatenate([held + c * self.scalar_ndof for c in range(3)]):
             ns.freedofs[int(dof)] = False
-        self._transient_solver: ReusedFactorization | BlockPreconditionedSolver | None = None
+        self._transient_solver: MomentumLinearSolver | None = None
         self._probes: FlowProbes | None = None
         self.projection = DivergenceFreeProjection(mesh, "|".join(NO_SLIP), method=settings.projection,
                                                    order=settings.projection_order)
 
-    def _transient_linear_solver(self, settings: FlowSolverSettings) -> ReusedFactorization | BlockPreconditionedSolver | None:
+    def _transient_linear_solver(self, settings: FlowSolverSettings) -> MomentumLinearSolver | None:
         if self._transient_solver is None:
             self._transient_solver = transient_linear_solver(self.momentum.freedofs, settings, self.momentum.velocity_dofs())
         return self._transient_solver

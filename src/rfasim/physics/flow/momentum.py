@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Protocol
 
 import ngsolve as ng
 import numpy as np
@@ -14,6 +15,20 @@ from rfasim.physics.flow.block_solver import BlockPreconditionedSolver, Momentum
 from rfasim.physics.flow.settings import FlowSolverSettings
 from rfasim.physics.flow.stabilisation import smallest_height, viscous_length
 from rfasim.physics.flow.vectorised import TetP1Operator
+
+
+class MomentumLinearSolver(Protocol):
+    """What the momentum steps ask of a linear solver that lives across steps
+    (:class:`rfasim.physics.fem.ReusedFactorization`,
+    :class:`rfasim.physics.flow.block_solver.BlockPreconditionedSolver`)."""
+
+    #: whether ``solve(..., fallback=False)`` may raise MomentumSolveError instead of solving
+    can_miss: bool
+    factorizations: int  # factorisations or preconditioner set-ups so far
+    iterations: int  # Krylov iterations so far
+
+    def solve(self, matrix: ng.BaseMatrix, rhs: ng.BaseVector, initial: ng.BaseVector | None = None,
+              fallback: bool = True) -> ng.BaseVector: ...
 
 
 class StabilisedNavierStokes:
@@ -98,11 +113,10 @@ class StabilisedNavierStokes:
                                    factorise=lambda matrix, free: sparse_factorisation(matrix, free, s.factorization),
                                    guess_norm="euclidean")  # what the flow's tolerances were chosen with (docs/flow.md)
 
-    def _step(self, inv_dt: float, linear: ReusedFactorization | BlockPreconditionedSolver | None,
-              fallback: bool = True) -> ng.BaseVector:
+    def _step(self, inv_dt: float, linear: MomentumLinearSolver | None, fallback: bool = True) -> ng.BaseVector:
         """The next Oseen / implicit-Euler iterate from :attr:`state` (wind and previous step);
         the forms are built once and re-assembled with the new wind (same sparsity). ``fallback``
-        False: a block solver's miss raises MomentumSolveError instead of factorising."""
+        False: a solver that can miss raises MomentumSolveError instead of factorising."""
         start = time.perf_counter()
         if self._system is None:
             if self.settings.assembly == "vectorised" and self.mesh.dim == 3 and self.order == 1 and self.definedon:
@@ -132,8 +146,7 @@ class StabilisedNavierStokes:
         if linear is None:
             increment = sparse_factorisation(matrix, self.freedofs, self.settings.factorization) * r
         else:  # the previous increment is the Krylov guess (consecutive steps of a smooth transient)
-            options = {} if fallback else {"fallback": False}  # only a block solver is told so (transient)
-            increment = linear.solve(matrix, r, initial=self._increment, **options)
+            increment = linear.solve(matrix, r, initial=self._increment, fallback=fallback)
         self._increment = increment.CreateVector()
         self._increment.data = increment
         solution.data += self._increment
@@ -182,7 +195,7 @@ class StabilisedNavierStokes:
                 **_counts(linear, iteration)}
 
     def transient(self, dt: float, steps: int, initial: ng.GridFunction | None = None, on_step=None,
-                  average_steps: int = 0, linear: ReusedFactorization | None | str = "settings",
+                  average_steps: int = 0, linear: MomentumLinearSolver | None | str = "settings",
                   development: tuple[float, int] | None = None, settled=None, max_steps: int | None = None) -> dict[str, float]:
         """Implicit Euler with the convecting velocity lagged by one step (linearly implicit).
 
@@ -232,7 +245,7 @@ class StabilisedNavierStokes:
         development_dt, left = development or (dt, 0)
         halvings = 0
         while left > 0:
-            halvable = isinstance(linear, BlockPreconditionedSolver) and development_dt / 2 >= dt
+            halvable = linear is not None and linear.can_miss and development_dt / 2 >= dt
             try:
                 advance(development_dt, fallback=not halvable)
             except MomentumSolveError:
@@ -297,7 +310,7 @@ def sparse_factorisation(matrix: ng.BaseMatrix, freedofs, method: str) -> ng.Bas
 
 
 def transient_linear_solver(freedofs, settings: FlowSolverSettings,
-                            velocity_dofs: np.ndarray | None = None) -> ReusedFactorization | BlockPreconditionedSolver | None:
+                            velocity_dofs: np.ndarray | None = None) -> MomentumLinearSolver | None:
     """The transient momentum steps' solver (``settings.transient_solver``): with "block", FGMRes
     with a block preconditioner of every step's matrix (``velocity_dofs``: the velocity's dofs,
     one row per node, :meth:`StabilisedNavierStokes.velocity_dofs`; ``transient_block_fallback``: a step it does not converge on is solved with
