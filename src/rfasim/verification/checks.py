@@ -703,7 +703,9 @@ OPEN_FAILURES: dict[str, str] = {
                         "projection repair, so that 0.8 h runs at 20 g / 60°): from medium to 0.8 h V grows by 3.9 % "
                         "(10 g / 0°: 129.2 / 131.7 / 136.8 mm³, the increments growing) and moves by −0.3 % (20 g / 60°: "
                         "243.0 / 250.3 / 249.6 mm³); W +0.8 % and −0.1 %, D within 0.1 %, none monotone. Medium is "
-                        "within 2 % of 0.8 h at 20 g / 60° but not at 10 g / 0° (issue 16)",
+                        "within 2 % of 0.8 h at 20 g / 60° but not at 10 g / 0° (issue 16). One size at a time "
+                        "(benchmarks/mesh_sensitivity.py) `electrode_h_mm` × 0.8 alone moves V at 10 g / 0° by +21 %: "
+                        "the saline jets lift off the tissue surface, which they cool on the medium mesh (docs/flow.md)",
     "time_step_convergence": "V's grid-convergence index at the default steps is 3.1 % (10 g / 0°) and 2.9 % (20 g / 60°), "
                              "above 2 %: halving Δt still adds ~1 % to V (observed orders 0.67 and 0.71 against the formal 1); "
                              "D and W are within 1.2 % (rerun 2026-12-19 with the current physics)",
