@@ -4,7 +4,7 @@
         --sizes none contact_h_mm zone_h_mm electrode_h_mm walls
 
 Each ``--sizes`` entry is a run of the default scenario (10 g / 0°, its resolution preset) with
-one size multiplied by ``--factor``: a field of :class:`rfasim.geometry.meshing.Resolution`
+one size (or several joined by commas, ``electrode_h_mm,zone_h_mm``) multiplied by ``--factor``: a field of :class:`rfasim.geometry.meshing.Resolution`
 (``electrode_h_mm``, ``zone_h_mm``, ``max_h_mm``, ``contact_h_mm``), ``walls`` (the wall layers'
 first thickness ``mesh.wall_layer_first_mm`` and ``mesh.wall_refinement_band_mm``, the two sizes
 that ``mesh.size_factor`` scales besides the preset's), or ``none`` (the preset itself, the
@@ -38,18 +38,20 @@ COLUMNS = ("depth_mm", "width_mm", "volume_mm3", "isotherm50_volume_mm3", "conta
 
 
 def scaled(size: str, factor: float) -> tuple[Scenario, meshing.Resolution]:
-    """The default scenario and its resolution preset with ``size`` scaled by ``factor``."""
+    """The default scenario and its resolution preset with ``size`` scaled by ``factor``
+    (several sizes: joined by commas)."""
     scenario = build_scenario()
     preset = meshing.RESOLUTIONS[scenario.mesh.resolution]
-    if size == WALLS:
-        m = scenario.mesh
-        scenario = build_scenario(overrides={"mesh": {"wall_layer_first_mm": m.wall_layer_first_mm * factor,
-                                                      "wall_refinement_band_mm": m.wall_refinement_band_mm * factor}})
-    elif size in SCALED_BY_SIZE_FACTOR:
-        preset = replace(preset, **{size: getattr(preset, size) * factor})
-    elif size != BASELINE:
-        known = ", ".join((BASELINE, *SCALED_BY_SIZE_FACTOR, WALLS))
-        raise ValueError(f"unknown size {size!r} (one of {known})")
+    for name in size.split(","):
+        if name == WALLS:
+            m = scenario.mesh
+            scenario = build_scenario(overrides={"mesh": {"wall_layer_first_mm": m.wall_layer_first_mm * factor,
+                                                          "wall_refinement_band_mm": m.wall_refinement_band_mm * factor}})
+        elif name in SCALED_BY_SIZE_FACTOR:
+            preset = replace(preset, **{name: getattr(preset, name) * factor})
+        elif name != BASELINE:
+            known = ", ".join((BASELINE, *SCALED_BY_SIZE_FACTOR, WALLS))
+            raise ValueError(f"unknown size {name!r} (one of {known}, or several joined by commas)")
     return scenario, preset
 
 
