@@ -30,7 +30,6 @@ from rfasim.geometry import meshing
 from rfasim.pipeline import run_scenario
 from rfasim.report.summary import summary
 
-SCALED_BY_SIZE_FACTOR = ("electrode_h_mm", "zone_h_mm", "max_h_mm", "contact_h_mm")
 WALLS = "walls"
 BASELINE = "none"
 COLUMNS = ("depth_mm", "width_mm", "volume_mm3", "isotherm50_volume_mm3", "contact_area_mm2",
@@ -47,10 +46,10 @@ def scaled(size: str, factor: float) -> tuple[Scenario, meshing.Resolution]:
             m = scenario.mesh
             scenario = build_scenario(overrides={"mesh": {"wall_layer_first_mm": m.wall_layer_first_mm * factor,
                                                           "wall_refinement_band_mm": m.wall_refinement_band_mm * factor}})
-        elif name in SCALED_BY_SIZE_FACTOR:
+        elif name in meshing.SCALED_SIZES:
             preset = replace(preset, **{name: getattr(preset, name) * factor})
         elif name != BASELINE:
-            known = ", ".join((BASELINE, *SCALED_BY_SIZE_FACTOR, WALLS))
+            known = ", ".join((BASELINE, *meshing.SCALED_SIZES, WALLS))
             raise ValueError(f"unknown size {name!r} (one of {known}, or several joined by commas)")
     return scenario, preset
 
@@ -89,7 +88,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--factor", type=float, default=0.8)
-    parser.add_argument("--sizes", nargs="+", default=[BASELINE, *SCALED_BY_SIZE_FACTOR, WALLS])
+    parser.add_argument("--sizes", nargs="+", default=[BASELINE, *meshing.SCALED_SIZES, WALLS])
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     for size in args.sizes:  # every name checked before the first run

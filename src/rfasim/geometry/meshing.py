@@ -49,12 +49,14 @@ RESOLUTIONS: dict[str, Resolution] = {
 }
 
 
+#: the preset's sizes that ``mesh.size_factor`` scales (the lesion zone's radius and the grading stay)
+SCALED_SIZES = ("electrode_h_mm", "zone_h_mm", "max_h_mm", "contact_h_mm")
+
+
 def resolution_of(scenario: Scenario) -> Resolution:
-    """The scenario's preset with its mesh sizes scaled by ``mesh.size_factor`` (the lesion
-    zone's radius and the grading stay)."""
+    """The scenario's preset with its :data:`SCALED_SIZES` scaled by ``mesh.size_factor``."""
     preset, factor = RESOLUTIONS[scenario.mesh.resolution], scenario.mesh.size_factor
-    return replace(preset, electrode_h_mm=preset.electrode_h_mm * factor, zone_h_mm=preset.zone_h_mm * factor,
-                   max_h_mm=preset.max_h_mm * factor, contact_h_mm=preset.contact_h_mm * factor)
+    return replace(preset, **{name: getattr(preset, name) * factor for name in SCALED_SIZES})
 
 
 def meshing_parameters(resolution: Resolution, tip: tuple[float, float, float]) -> MeshingParameters:
